@@ -1,4 +1,4 @@
-"""YOLOv5 (v6.0 layout): the CSPDarknet backbone, shared by the Siamese and segmentation families.
+"""YOLOv5 (v6.0 layout): CSPDarknet backbone (shared by the Siamese and segmentation families), PAN neck, Detect head.
 
 Scales follow the reference depth/width multipliers. The backbone exposes its stages so
 necks and segmentation heads can take features at strides 4, 8, 16 and 32.
@@ -6,6 +6,7 @@ necks and segmentation heads can take features at strides 4, 8, 16 and 32.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -68,3 +69,133 @@ class CSPDarknet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.forward_stages(x)[-1]
+
+
+# Default anchors of YOLOv5 v6.0 (pixels at the input resolution), one row per level P3, P4, P5.
+YOLOV5_ANCHORS: tuple[tuple[float, ...], ...] = (
+    (10, 13, 16, 30, 33, 23),
+    (30, 61, 62, 45, 59, 119),
+    (116, 90, 156, 198, 373, 326),
+)
+YOLOV5_STRIDES: tuple[int, int, int] = (8, 16, 32)
+
+
+class YoloV5PAN(nn.Module):
+    """YOLOv5 v6.0 neck, layers 10-23: a top-down FPN path then a bottom-up PAN path.
+
+    Takes the backbone's stride 8/16/32 features and returns P3, P4, P5 (strides 8/16/32;
+    128/256/512 channels at scale s).
+    """
+
+    def __init__(self, scale: str = "s"):
+        super().__init__()
+        s = YOLOV5_SCALES[scale]
+
+        def ch(channels: int) -> int:
+            return scale_channels(channels, s.width, s.max_channels)
+
+        repeats = scale_depth(3, s.depth)
+        self.lateral5 = Conv(ch(1024), ch(512), 1, 1)  # layer 10
+        self.up = nn.Upsample(scale_factor=2.0, mode="nearest")  # layers 11, 15
+        self.top_down4 = C3(ch(512) + ch(512), ch(512), repeats, shortcut=False)  # layer 13
+        self.lateral4 = Conv(ch(512), ch(256), 1, 1)  # layer 14
+        self.out3 = C3(ch(256) + ch(256), ch(256), repeats, shortcut=False)  # layer 17, P3
+        self.down3 = Conv(ch(256), ch(256), 3, 2)  # layer 18
+        self.out4 = C3(ch(256) + ch(256), ch(512), repeats, shortcut=False)  # layer 20, P4
+        self.down4 = Conv(ch(512), ch(512), 3, 2)  # layer 21
+        self.out5 = C3(ch(512) + ch(512), ch(1024), repeats, shortcut=False)  # layer 23, P5
+        self.out_channels = (ch(256), ch(512), ch(1024))
+
+    def forward(
+        self, stride8: torch.Tensor, stride16: torch.Tensor, stride32: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        lateral5 = self.lateral5(stride32)
+        lateral4 = self.lateral4(self.top_down4(torch.cat((self.up(lateral5), stride16), dim=1)))
+        p3 = self.out3(torch.cat((self.up(lateral4), stride8), dim=1))
+        p4 = self.out4(torch.cat((self.down3(p3), lateral4), dim=1))
+        p5 = self.out5(torch.cat((self.down4(p4), lateral5), dim=1))
+        return p3, p4, p5
+
+
+class YoloV5Detect(nn.Module):
+    """Anchor-based YOLOv5 head: a 1x1 conv per level predicting (x, y, w, h, obj, classes) per anchor.
+
+    Training mode returns the raw maps, one per level, shaped (N, anchors, H, W, 5 + nc).
+    Eval mode (and ONNX export) returns decoded detections (N, sum(anchors*H*W), 5 + nc):
+    centre x, y, width, height in input pixels, then sigmoid objectness and class scores.
+    """
+
+    def __init__(
+        self,
+        num_classes: int,
+        in_channels: tuple[int, ...],
+        anchors: tuple[tuple[float, ...], ...] = YOLOV5_ANCHORS,
+        strides: tuple[int, ...] = YOLOV5_STRIDES,
+    ):
+        super().__init__()
+        if len(anchors) != len(in_channels) or len(strides) != len(in_channels):
+            raise ValueError(f"need one anchor set and stride per level: {len(in_channels)} levels, "
+                             f"{len(anchors)} anchor sets, {len(strides)} strides")
+        self.num_classes = num_classes
+        self.num_outputs = num_classes + 5
+        self.num_levels = len(in_channels)
+        self.num_anchors = len(anchors[0]) // 2
+        self.strides = tuple(int(stride) for stride in strides)
+        # Anchors in pixels, (levels, anchors, 2); a buffer so it follows .to() and lands in checkpoints.
+        self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32).view(self.num_levels, -1, 2))
+        self.predictors = nn.ModuleList(nn.Conv2d(c, self.num_outputs * self.num_anchors, 1) for c in in_channels)
+        self.initialise_biases()
+
+    @torch.no_grad()
+    def initialise_biases(self, image_size: int = 640) -> None:
+        """Start objectness near 8 objects per 640 image and class scores near 0.6 / nc (YOLOv5's prior)."""
+        for predictor, stride in zip(self.predictors, self.strides):
+            bias = predictor.bias.view(self.num_anchors, -1)
+            bias[:, 4] += math.log(8 / (image_size / stride) ** 2)
+            bias[:, 5:] += math.log(0.6 / (self.num_classes - 0.99)) if self.num_classes > 1 else 0.0
+
+    def raw_maps(self, features: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> list[torch.Tensor]:
+        maps = []
+        for predictor, feature in zip(self.predictors, features):
+            batch, _, height, width = feature.shape
+            out = predictor(feature).view(batch, self.num_anchors, self.num_outputs, height, width)
+            maps.append(out.permute(0, 1, 3, 4, 2).contiguous())
+        return maps
+
+    def decode(self, maps: list[torch.Tensor]) -> torch.Tensor:
+        decoded = []
+        for level, raw in enumerate(maps):
+            batch, anchors, height, width, outputs = raw.shape
+            ys = torch.arange(height, device=raw.device, dtype=raw.dtype)
+            xs = torch.arange(width, device=raw.device, dtype=raw.dtype)
+            grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+            grid = torch.stack((grid_x, grid_y), dim=-1).view(1, 1, height, width, 2)
+            anchor_wh = self.anchors[level].to(raw.dtype).view(1, anchors, 1, 1, 2)
+            y = raw.sigmoid()
+            xy = (y[..., :2] * 2 - 0.5 + grid) * self.strides[level]
+            wh = (y[..., 2:4] * 2) ** 2 * anchor_wh
+            decoded.append(torch.cat((xy, wh, y[..., 4:]), dim=-1).view(batch, -1, outputs))
+        return torch.cat(decoded, dim=1)
+
+    def forward(self, features: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> list[torch.Tensor] | torch.Tensor:
+        maps = self.raw_maps(features)
+        return maps if self.training else self.decode(maps)
+
+
+class YoloV5(nn.Module):
+    """The full YOLOv5 v6.0 detector: CSPDarknet backbone, PAN neck, anchor-based Detect head."""
+
+    def __init__(self, num_classes: int = 80, scale: str = "s", in_channels: int = 3,
+                 anchors: tuple[tuple[float, ...], ...] = YOLOV5_ANCHORS):
+        super().__init__()
+        self.backbone = CSPDarknet(scale, in_channels)
+        self.neck = YoloV5PAN(scale)
+        self.detect = YoloV5Detect(num_classes, self.neck.out_channels, anchors, YOLOV5_STRIDES)
+
+    def features(self, x: torch.Tensor) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
+        """Backbone stages (strides 4/8/16/32) and neck outputs (P3, P4, P5): what the seg heads consume."""
+        stages = self.backbone.forward_stages(x)
+        return stages, self.neck(*stages[1:])
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor] | torch.Tensor:
+        return self.detect(self.features(x)[1])
