@@ -9,7 +9,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from vloc_runtime import cli
 from vloc_runtime.calibration import (
     BoardDetector,
@@ -32,7 +31,9 @@ def shared_data() -> Path:
 
 CHESSBOARD = shared_data() / "calib_chessboard_opencv_stereo_9x6"
 CHARUCO = shared_data() / "aruco_charuco_opencv"
-needs_chessboard = pytest.mark.skipif(not (CHESSBOARD / "images").is_dir(), reason="shared chessboard set absent")
+needs_chessboard = pytest.mark.skipif(
+    not (CHESSBOARD / "images").is_dir(), reason="shared chessboard set absent"
+)
 needs_charuco = pytest.mark.skipif(not CHARUCO.is_dir(), reason="shared ChArUco set absent")
 
 
@@ -122,10 +123,19 @@ def test_synthetic_chessboard_recovers_known_intrinsics(tmp_path: Path) -> None:
     pixel_to_metre = square / 40.0
     # The inner corner (0, 0) sits at board pixel (80, 80).
     truth = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
-    source = np.float32([[0, 0], [board_image.shape[1], 0], [board_image.shape[1], board_image.shape[0]], [0, board_image.shape[0]]])
+    source = np.float32(
+        [
+            [0, 0],
+            [board_image.shape[1], 0],
+            [board_image.shape[1], board_image.shape[0]],
+            [0, board_image.shape[0]],
+        ]
+    )
     source_metric = np.column_stack([(source - 80) * pixel_to_metre, np.zeros(4)]).astype(np.float32)
     paths = []
-    for index, (rx, ry, tz) in enumerate([(0.3, 0.0, 0.5), (-0.3, 0.2, 0.55), (0.1, -0.35, 0.5), (0.25, 0.3, 0.6), (-0.2, -0.25, 0.45)]):
+    for index, (rx, ry, tz) in enumerate(
+        [(0.3, 0.0, 0.5), (-0.3, 0.2, 0.55), (0.1, -0.35, 0.5), (0.25, 0.3, 0.6), (-0.2, -0.25, 0.45)]
+    ):
         rvec = np.array([rx, ry, 0.1 * index])
         tvec = np.array([-0.09, -0.06, tz])
         projected, _ = cv2.projectPoints(source_metric, rvec, tvec, truth, None)

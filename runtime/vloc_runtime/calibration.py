@@ -81,7 +81,9 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
     key = name.upper() if name.upper().startswith("DICT_") else f"DICT_{name.upper()}"
     if not hasattr(cv2.aruco, key):
         known = sorted(n for n in dir(cv2.aruco) if n.startswith("DICT_"))
-        raise CalibrationError(f"dictionary {name!r} is not an OpenCV ArUco dictionary; choose from {', '.join(known)}")
+        raise CalibrationError(
+            f"dictionary {name!r} is not an OpenCV ArUco dictionary; choose from {', '.join(known)}"
+        )
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, key))
 
 
@@ -113,7 +115,10 @@ class BoardDetector:
         self.spec = spec
         if spec.pattern == "charuco":
             board = cv2.aruco.CharucoBoard(
-                (spec.columns, spec.rows), spec.square_size, float(spec.marker_size), aruco_dictionary(spec.dictionary)
+                (spec.columns, spec.rows),
+                spec.square_size,
+                float(spec.marker_size),
+                aruco_dictionary(spec.dictionary),
             )
             self._board = board
             self._charuco = cv2.aruco.CharucoDetector(board)
@@ -145,11 +150,16 @@ class BoardDetector:
         if count < MIN_CHARUCO_CORNERS:
             markers = 0 if marker_ids is None else len(marker_ids)
             return ViewDetection(
-                path, size, reason=f"{count} ChArUco corners ({markers} markers) found; need at least {MIN_CHARUCO_CORNERS}"
+                path,
+                size,
+                reason=f"{count} ChArUco corners ({markers} markers) found; need at least {MIN_CHARUCO_CORNERS}",
             )
         object_points, image_points = self._board.matchImagePoints(charuco_corners, charuco_ids)
         return ViewDetection(
-            path, size, object_points.reshape(-1, 3).astype(np.float32), image_points.reshape(-1, 1, 2).astype(np.float32)
+            path,
+            size,
+            object_points.reshape(-1, 3).astype(np.float32),
+            image_points.reshape(-1, 1, 2).astype(np.float32),
         )
 
 
@@ -190,7 +200,9 @@ def list_images(directory: Path, pattern: str = "*") -> list[Path]:
     return images
 
 
-def calibration_flags(fix_aspect_ratio: bool = False, zero_tangent: bool = False, rational: bool = False) -> int:
+def calibration_flags(
+    fix_aspect_ratio: bool = False, zero_tangent: bool = False, rational: bool = False
+) -> int:
     flags = 0
     if fix_aspect_ratio:
         flags |= cv2.CALIB_FIX_ASPECT_RATIO
@@ -219,13 +231,17 @@ def calibrate(
     return calibrate_from_detections(detections, flags=flags, min_views=min_views)
 
 
-def calibrate_from_detections(detections: Iterable[ViewDetection], flags: int = 0, min_views: int = 3) -> CalibrationResult:
+def calibrate_from_detections(
+    detections: Iterable[ViewDetection], flags: int = 0, min_views: int = 3
+) -> CalibrationResult:
     detections = list(detections)
     found = [d for d in detections if d.found]
     not_found = [(d.path, d.reason) for d in detections if not d.found]
     if len(found) < min_views:
         listing = "; ".join(f"{p.name}: {r}" for p, r in not_found) or "no images"
-        raise CalibrationError(f"board found in {len(found)} of {len(detections)} images, need {min_views} ({listing})")
+        raise CalibrationError(
+            f"board found in {len(found)} of {len(detections)} images, need {min_views} ({listing})"
+        )
     sizes = {d.image_size for d in found}
     if len(sizes) != 1:
         raise CalibrationError(f"images differ in size {sorted(sizes)}; calibrate one camera mode at a time")
@@ -237,10 +253,20 @@ def calibrate_from_detections(detections: Iterable[ViewDetection], flags: int = 
     rms, matrix, distortion, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
         object_points, image_points, image_size, initial_matrix, None, flags=flags, criteria=criteria
     )
-    camera = CameraModel(np.asarray(matrix, dtype=np.float64), np.asarray(distortion, dtype=np.float64).reshape(-1), *image_size)
+    camera = CameraModel(
+        np.asarray(matrix, dtype=np.float64),
+        np.asarray(distortion, dtype=np.float64).reshape(-1),
+        *image_size,
+    )
     per_view_error = {str(d.path): float(e) for d, e in zip(found, np.asarray(per_view).reshape(-1))}
     return CalibrationResult(
-        camera, float(rms), per_view_error, [d.path for d in found], not_found, [r.reshape(3) for r in rvecs], [t.reshape(3) for t in tvecs]
+        camera,
+        float(rms),
+        per_view_error,
+        [d.path for d in found],
+        not_found,
+        [r.reshape(3) for r in rvecs],
+        [t.reshape(3) for t in tvecs],
     )
 
 
@@ -250,7 +276,11 @@ def reprojection_errors(result: CalibrationResult, detections: Sequence[ViewDete
     found = [d for d in detections if d.found]
     for detection, rvec, tvec in zip(found, result.rvecs, result.tvecs):
         projected, _ = cv2.projectPoints(
-            detection.object_points, rvec, tvec, result.camera.camera_matrix, result.camera.distortion_coefficients
+            detection.object_points,
+            rvec,
+            tvec,
+            result.camera.camera_matrix,
+            result.camera.distortion_coefficients,
         )
         residual = projected.reshape(-1, 2) - detection.image_points.reshape(-1, 2)
         errors.append(float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))))
@@ -260,6 +290,10 @@ def reprojection_errors(result: CalibrationResult, detections: Sequence[ViewDete
 def undistort_preview(image_bgr: np.ndarray, camera: CameraModel, alpha: float = 0.0) -> np.ndarray:
     """The undistorted image next to the original, for a visual check of the calibration."""
     size = (camera.image_width, camera.image_height)
-    new_matrix, _ = cv2.getOptimalNewCameraMatrix(camera.camera_matrix, camera.distortion_coefficients, size, alpha, size)
-    undistorted = cv2.undistort(image_bgr, camera.camera_matrix, camera.distortion_coefficients, None, new_matrix)
+    new_matrix, _ = cv2.getOptimalNewCameraMatrix(
+        camera.camera_matrix, camera.distortion_coefficients, size, alpha, size
+    )
+    undistorted = cv2.undistort(
+        image_bgr, camera.camera_matrix, camera.distortion_coefficients, None, new_matrix
+    )
     return np.hstack([image_bgr, undistorted])

@@ -49,15 +49,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--square-size", type=float, required=True, metavar="M", help="square edge in metres")
     parser.add_argument("--marker-size", type=float, metavar="M", help="charuco: ArUco marker edge in metres")
-    parser.add_argument("--dictionary", metavar="NAME", help="charuco: OpenCV ArUco dictionary, e.g. DICT_6X6_250")
-    parser.add_argument("--images", type=Path, required=True, metavar="DIR", help="folder of calibration images")
+    parser.add_argument(
+        "--dictionary", metavar="NAME", help="charuco: OpenCV ArUco dictionary, e.g. DICT_6X6_250"
+    )
+    parser.add_argument(
+        "--images", type=Path, required=True, metavar="DIR", help="folder of calibration images"
+    )
     parser.add_argument("--glob", default="*", help="file-name pattern inside --images (default: all images)")
     parser.add_argument("--out", type=Path, required=True, metavar="camera.yaml", help="camera file to write")
-    parser.add_argument("--show", type=Path, metavar="DIR", help="write side-by-side original | undistorted previews here")
+    parser.add_argument(
+        "--show", type=Path, metavar="DIR", help="write side-by-side original | undistorted previews here"
+    )
     parser.add_argument("--fix-aspect-ratio", action="store_true", help="estimate one focal length (fx = fy)")
-    parser.add_argument("--zero-tangent", action="store_true", help="assume no tangential distortion (p1 = p2 = 0)")
-    parser.add_argument("--rational", action="store_true", help="8-coefficient rational distortion model (wide lenses)")
-    parser.add_argument("--min-views", type=int, default=3, help="refuse to calibrate from fewer views (default 3)")
+    parser.add_argument(
+        "--zero-tangent", action="store_true", help="assume no tangential distortion (p1 = p2 = 0)"
+    )
+    parser.add_argument(
+        "--rational", action="store_true", help="8-coefficient rational distortion model (wide lenses)"
+    )
+    parser.add_argument(
+        "--min-views", type=int, default=3, help="refuse to calibrate from fewer views (default 3)"
+    )
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -75,7 +87,9 @@ def run(args: argparse.Namespace) -> dict:
     except CalibrationError as error:
         raise CommandError(str(error)) from None
 
-    write_camera_yaml(args.out, result.camera, rms=result.rms, views_used=len(result.used), pattern=args.pattern)
+    write_camera_yaml(
+        args.out, result.camera, rms=result.rms, views_used=len(result.used), pattern=args.pattern
+    )
     for path, error in result.per_view_error.items():
         print(f"view {Path(path).name}: reprojection RMS {error:.3f} px", file=sys.stderr)
     print(
