@@ -1,0 +1,106 @@
+"""YOLOv8 structure against REFERENCE.md: total and per-layer parameters, shapes, GhostConv, fusion."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from vloc_train.models.blocks import Conv, GhostConv, count_parameters, fuse_model
+from vloc_train.models.yolov8 import YOLOv8, build_yolov8, dfl_expectation
+
+torch.set_num_threads(2)
+
+
+def test_yolov8n_total_params_match_reference():
+    model = build_yolov8(num_classes=80, scale="n")
+    assert count_parameters(model) == 3_157_200
+    assert count_parameters(fuse_model(model)) == 3_151_904
+
+
+@pytest.mark.parametrize(
+    "layer, params",
+    [("layer7", 295_424), ("layer8", 460_288), ("layer9", 164_608), ("layer12", 148_224), ("layer15", 37_248),
+     ("layer18", 123_648), ("layer19", 147_712), ("layer21", 493_056), ("head", 897_664)],
+)
+def test_yolov8n_per_layer_params(layer, params):
+    assert count_parameters(getattr(build_yolov8(80, "n"), layer)) == params
+
+
+def test_yolov8s_params_match_reference():
+    # ultralytics reports 11,166,560 parameters for yolov8s.yaml at nc = 80
+    assert count_parameters(build_yolov8(80, "s")) == 11_166_560
+
+
+def test_output_shapes_at_640():
+    model = build_yolov8(80, "n").eval()
+    with torch.no_grad():
+        features = model.forward_features(torch.zeros(1, 3, 640, 640))
+        decoded = model.predict(torch.zeros(1, 3, 640, 640))
+    assert features["layer15"].shape == (1, 64, 80, 80)
+    assert features["layer18"].shape == (1, 128, 40, 40)
+    assert features["layer21"].shape == (1, 256, 20, 20)
+    assert decoded.shape == (1, 84, 8400)
+    assert model.strides == (8, 16, 32)
+
+
+def test_ghostconv_params_match_reference():
+    assert count_parameters(GhostConv(128, 256, 3, 2)) == 151_168
+    assert count_parameters(Conv(128, 256, 3, 2)) == 295_424
+    assert count_parameters(GhostConv(64, 64, 3, 2)) == 19_360
+    assert count_parameters(Conv(64, 64, 3, 2)) == 36_992
+
+
+def test_gdetect_replaces_every_3x3_conv_of_the_head():
+    head = build_yolov8(13, head="gdetect").head
+    branches = list(head.box_branches) + list(head.class_branches)
+    assert len(branches) == 6  # 3 levels x (box, class)
+    for branch in branches:
+        assert isinstance(branch[0], GhostConv) and isinstance(branch[1], GhostConv)
+        assert isinstance(branch[2], torch.nn.Conv2d) and branch[2].kernel_size == (1, 1)
+    assert count_parameters(head) < count_parameters(build_yolov8(13).head)
+
+
+def test_trim_structure_drops_p5_and_has_two_heads():
+    model = build_yolov8(13, structure="trim").eval()
+    for removed in ("layer7", "layer8", "layer19", "layer21"):
+        assert not hasattr(model, removed)
+    assert model.strides == (8, 16)
+    with torch.no_grad():
+        raw = model(torch.zeros(1, 3, 320, 320))
+    assert [tuple(x.shape) for x in raw] == [(1, 64 + 13, 40, 40), (1, 64 + 13, 20, 20)]
+    full = count_parameters(build_yolov8(13))
+    light = count_parameters(build_yolov8(13, head="gdetect", structure="trim"))
+    # Our faithful construction: about -68% params (paper: -72%); see docs/detection.md.
+    assert 0.25 < light / full < 0.40
+
+
+@pytest.mark.parametrize("head, structure", [("detect", "full"), ("gdetect", "trim")])
+def test_fused_equals_unfused(head, structure):
+    torch.manual_seed(0)
+    model = build_yolov8(13, head=head, structure=structure)
+    model.train()
+    with torch.no_grad():  # give BatchNorm non-trivial statistics
+        for _ in range(3):
+            model(torch.rand(2, 3, 128, 128))
+    model.eval()
+    image = torch.rand(2, 3, 128, 128)
+    with torch.no_grad():
+        reference = model.predict(image)
+        fused = fuse_model(model).predict(image)
+    assert torch.allclose(reference, fused, atol=1e-4, rtol=1e-4)
+
+
+def test_dfl_module_equals_softmax_expectation():
+    model = build_yolov8(1)
+    logits = torch.randn(2, 64, 7)
+    expected = dfl_expectation(logits.transpose(1, 2), 16).transpose(1, 2)
+    assert torch.allclose(model.head.dfl(logits), expected, atol=1e-5)
+
+
+def test_bad_arguments_are_refused_with_choices():
+    with pytest.raises(ValueError, match="choose from"):
+        YOLOv8(80, head="fancy")
+    with pytest.raises(ValueError, match="choose from"):
+        YOLOv8(80, structure="tiny")
+    with pytest.raises(ValueError, match="scale"):
+        YOLOv8(80, scale="x")
