@@ -1,0 +1,285 @@
+"""The Siamese loop-closure task (seed 000) as a Lightning module.
+
+Training minimises the contrastive loss over pair distances. Validation chooses the
+distance threshold (best accuracy by default) and reports every pair metric at it; the
+threshold is kept in a buffer, so it travels in the checkpoint, is reused unchanged on the
+test set, and is written into the ONNX metadata for the runtime.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from vloc_train.lit.base import VlocModule
+from vloc_train.losses.contrastive import contrastive_loss
+from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs, pr_curve, roc_curve
+from vloc_train.models.siamese import SiameseNetwork, fused_branch
+
+log = logging.getLogger(__name__)
+
+STAGES = ("val", "test")
+
+
+class SiameseModule(VlocModule):
+    """Siamese network + contrastive loss + pair metrics.
+
+    Args:
+        backbone: yolov5 | resnet18 | resnet50 | alexnet | googlenet (all from scratch).
+        embedding_dim: length of the sigmoid embedding (the paper: 1000).
+        distance: euclidean (the paper) | l2_euclidean | cosine.
+        margin: contrastive-loss margin m (distance beyond which different places cost nothing).
+        lr, momentum, weight_decay: SGD (the paper: lr 0.1).
+        scheduler: "cosine" (per epoch, to lr * min_lr_ratio) or "none".
+        input_size: [height, width]; must match the datamodule's image_size.
+        mean, std: optional input normalisation, applied inside the network (so in the ONNX file too).
+        threshold_criterion: what the validation threshold maximises (accuracy | f1 | youden).
+    """
+
+    task = "siamese"
+    monitor = "val/auc_roc"
+    monitor_mode = "max"
+
+    def __init__(
+        self,
+        backbone: str = "yolov5",
+        embedding_dim: int = 1000,
+        distance: str = "euclidean",
+        margin: float = 1.0,
+        lr: float = 0.1,
+        momentum: float = 0.9,
+        weight_decay: float = 0.0,
+        nesterov: bool = False,
+        scheduler: str = "cosine",
+        warmup_epochs: int = 0,
+        min_lr_ratio: float = 0.01,
+        input_size: list[int] | int = 224,
+        mean: list[float] | None = None,
+        std: list[float] | None = None,
+        threshold_criterion: str = "accuracy",
+        yolo_scale: str = "s",
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        if threshold_criterion not in THRESHOLD_CRITERIA:
+            raise ValueError(f"threshold_criterion must be one of {', '.join(THRESHOLD_CRITERIA)}, got {threshold_criterion!r}")
+        if scheduler not in ("cosine", "none"):
+            raise ValueError(f"scheduler must be 'cosine' or 'none', got {scheduler!r}")
+        size = [input_size, input_size] if isinstance(input_size, int) else list(input_size)
+        if len(size) != 2:
+            raise ValueError(f"input_size must be one int or [height, width], got {input_size}")
+        self.input_size = (int(size[0]), int(size[1]))
+        self.mean = list(mean) if mean is not None else [0.0, 0.0, 0.0]
+        self.std = list(std) if std is not None else [1.0, 1.0, 1.0]
+        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale)
+        # NaN until the first validation epoch chooses it; saved in every checkpoint.
+        self.register_buffer("distance_threshold", torch.tensor(float("nan"), dtype=torch.float64))
+        self._outputs: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {stage: [] for stage in STAGES}
+        self.evaluations: dict[str, dict] = {}
+
+    # ------------------------------------------------------------------ steps
+    def forward(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
+        return self.network(images_a, images_b)[2]
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_index: int) -> torch.Tensor:
+        distance = self(batch["image_a"], batch["image_b"])
+        loss = contrastive_loss(distance, batch["label"], self.hparams.margin)
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=distance.shape[0])
+        return loss
+
+    def _eval_step(self, stage: str, batch: dict[str, torch.Tensor]) -> None:
+        distance = self(batch["image_a"], batch["image_b"])
+        loss = contrastive_loss(distance, batch["label"], self.hparams.margin)
+        self.log(f"{stage}/loss", loss, on_epoch=True, batch_size=distance.shape[0], sync_dist=True)
+        self._outputs[stage].append((distance.detach().double(), batch["label"].detach(), batch["index"].detach()))
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_index: int) -> None:
+        self._eval_step("val", batch)
+
+    def test_step(self, batch: dict[str, torch.Tensor], batch_index: int) -> None:
+        self._eval_step("test", batch)
+
+    # ------------------------------------------------------------------ metrics
+    def _gathered(self, stage: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        outputs = self._outputs[stage]
+        self._outputs[stage] = []
+        distances = torch.cat([o[0] for o in outputs]) if outputs else torch.zeros(0, dtype=torch.float64, device=self.device)
+        labels = torch.cat([o[1] for o in outputs]) if outputs else torch.zeros(0, device=self.device)
+        indices = torch.cat([o[2] for o in outputs]) if outputs else torch.zeros(0, dtype=torch.long, device=self.device)
+        if self.trainer is not None and self.trainer.world_size > 1:
+            # DistributedSampler pads to equal shards; duplicate indices are dropped below.
+            distances, labels, indices = (self.all_gather(t).reshape(-1) for t in (distances, labels, indices))
+        indices_np = indices.cpu().numpy()
+        _, unique = np.unique(indices_np, return_index=True)
+        return labels.cpu().numpy()[unique].astype(np.int64), distances.cpu().numpy()[unique], indices_np[unique]
+
+    def _finish(self, stage: str) -> None:
+        labels, distances, indices = self._gathered(stage)
+        if labels.size == 0:
+            return
+        if labels.sum() in (0, labels.size):
+            log.warning("%s pairs are all of one class; ROC/PR metrics are undefined (NaN)", stage)
+        threshold: float | None = None
+        if stage == "test":
+            threshold = float(self.distance_threshold)
+            if not math.isfinite(threshold):
+                log.warning("no validation threshold in this checkpoint; choosing it on the test pairs (optimistic)")
+                threshold = None
+        evaluation = evaluate_pairs(labels, distances, threshold, self.hparams.threshold_criterion)
+        if stage == "val":
+            self.distance_threshold.fill_(evaluation.metrics["threshold"])
+        (tn, fp), (fn, tp) = evaluation.confusion.tolist()
+        metrics = {**evaluation.metrics, "tp": float(tp), "fp": float(fp), "tn": float(tn), "fn": float(fn)}
+        self.final_metrics[stage] = {key: float(value) for key, value in metrics.items()}
+        self.evaluations[stage] = {"labels": labels, "distances": distances, "indices": indices, "confusion": evaluation.confusion}
+        self.log_dict({f"{stage}/{key}": value for key, value in metrics.items() if math.isfinite(value)}, sync_dist=False)
+        if not (self.trainer is not None and self.trainer.sanity_checking):
+            self._log_figures(stage)
+
+    def on_validation_epoch_end(self) -> None:
+        self._finish("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._finish("test")
+
+    # ------------------------------------------------------------------ optimisation
+    def configure_optimizers(self):
+        optimizer = torch.optim.SGD(
+            self.parameters(), lr=self.hparams.lr, momentum=self.hparams.momentum, weight_decay=self.hparams.weight_decay, nesterov=self.hparams.nesterov
+        )
+        if self.hparams.scheduler == "none":
+            return optimizer
+        epochs = max(int(self.trainer.max_epochs or 1), 1) if self.trainer is not None else 1
+        warmup = self.hparams.warmup_epochs
+        floor = self.hparams.min_lr_ratio
+
+        def factor(epoch: int) -> float:
+            if epoch < warmup:
+                return (epoch + 1) / (warmup + 1)
+            progress = (epoch - warmup) / max(epochs - warmup, 1)
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+        scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    # ------------------------------------------------------------------ export
+    def export_model(self) -> nn.Module:
+        return fused_branch(self.network.branch)
+
+    def export_example_input(self, batch_size: int = 1) -> torch.Tensor:
+        return torch.rand(batch_size, 3, *self.input_size)
+
+    def export_output_names(self) -> list[str]:
+        return ["embedding"]
+
+    def export_metadata(self) -> dict[str, str]:
+        threshold = float(self.distance_threshold)
+        if not math.isfinite(threshold):
+            raise ValueError("this checkpoint has no validation distance threshold; validate it before exporting")
+        return {
+            "embedding_dim": str(self.hparams.embedding_dim),
+            "distance": self.hparams.distance,
+            "distance_threshold": repr(threshold),
+            "input_size": json.dumps(list(self.input_size)),
+            "input_format": "RGB",
+            "normalisation": json.dumps({"scale": 1.0 / 255.0, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
+            "backbone": self.hparams.backbone,
+            "threshold_criterion": self.hparams.threshold_criterion,
+        }
+
+    # ------------------------------------------------------------------ plots
+    def _figures(self, stage: str) -> dict:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from matplotlib import pyplot as plt
+
+        evaluation = self.evaluations[stage]
+        labels, distances = evaluation["labels"], evaluation["distances"]
+        figures = {}
+        if 0 < labels.sum() < labels.size:
+            fpr, tpr, _ = roc_curve(labels, distances)
+            metrics = self.final_metrics[stage]
+            figure, axes = plt.subplots(figsize=(4.5, 4.5))
+            axes.plot(fpr, tpr, label=f"AUC {metrics['auc_roc']:.4f}")
+            axes.plot([0, 1], [0, 1], "--", color="grey", linewidth=0.8)
+            axes.set(xlabel="false-positive rate", ylabel="true-positive rate (recall)", title=f"ROC ({stage})", xlim=(0, 1), ylim=(0, 1.02))
+            axes.legend(loc="lower right")
+            figures["roc"] = figure
+            precision, recall, _ = pr_curve(labels, distances)
+            figure, axes = plt.subplots(figsize=(4.5, 4.5))
+            axes.step(np.r_[0.0, recall], np.r_[1.0, precision], where="pre", label=f"AP {metrics['auc_pr']:.4f}")
+            axes.set(xlabel="recall", ylabel="precision", title=f"precision-recall ({stage})", xlim=(0, 1), ylim=(0, 1.02))
+            axes.legend(loc="lower left")
+            figures["pr"] = figure
+        matrix = evaluation["confusion"]
+        figure, axes = plt.subplots(figsize=(4, 3.6))
+        axes.imshow(matrix, cmap="Blues")
+        for (row, column), count in np.ndenumerate(matrix):
+            axes.text(column, row, str(count), ha="center", va="center", color="black")
+        axes.set_xticks([0, 1], ["different", "same"])
+        axes.set_yticks([0, 1], ["different", "same"])
+        axes.set(xlabel="predicted", ylabel="true", title=f"confusion ({stage}, d <= {self.final_metrics[stage]['threshold']:.3g})")
+        figures["confusion"] = figure
+        return figures
+
+    def _log_figures(self, stage: str) -> None:
+        from lightning.pytorch.loggers import TensorBoardLogger
+
+        loggers = [logger for logger in self.loggers if isinstance(logger, TensorBoardLogger)]
+        if not loggers or stage not in self.evaluations:
+            return
+        from matplotlib import pyplot as plt
+
+        for name, figure in self._figures(stage).items():
+            for logger in loggers:
+                logger.experiment.add_figure(f"{stage}/{name}", figure, global_step=self.global_step)
+            plt.close(figure)
+
+    def save_plots(self, stage: str, directory: Path) -> list[Path]:
+        """ROC, PR and confusion-matrix PNGs plus ``<stage>_scores.csv`` (for ``vloc-metrics pairs``)."""
+        if stage not in self.evaluations:
+            return []
+        from matplotlib import pyplot as plt
+
+        from vloc_runtime.formats import atomic_write_bytes, atomic_write_text
+
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        written: list[Path] = []
+        for name, figure in self._figures(stage).items():
+            buffer = io.BytesIO()
+            figure.savefig(buffer, format="png", dpi=120, bbox_inches="tight")
+            plt.close(figure)
+            path = directory / f"{stage}_{name}.png"
+            atomic_write_bytes(path, buffer.getvalue())
+            written.append(path)
+        scores = self._scores_csv(stage)
+        if scores is not None:
+            path = directory / f"{stage}_scores.csv"
+            atomic_write_text(path, scores)
+            written.append(path)
+        return written
+
+    def _scores_csv(self, stage: str) -> str | None:
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        records = getattr(datamodule, "records", {}).get(stage) if datamodule is not None else None
+        evaluation = self.evaluations[stage]
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(["image_a", "image_b", "label", "distance"])
+        for label, distance, index in zip(evaluation["labels"], evaluation["distances"], evaluation["indices"]):
+            if records is not None and index < len(records):
+                names = (str(records[index].image_a), str(records[index].image_b))
+            else:
+                names = (f"pair{index}_a", f"pair{index}_b")
+            writer.writerow([*names, int(label), f"{distance:.6g}"])
+        return buffer.getvalue()
