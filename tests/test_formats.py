@@ -54,7 +54,9 @@ def _pose_dataset(root: Path) -> Path:
     (root / "images" / "train" / "b.png").write_bytes(b"")
     (root / "images" / "train" / "a.jpg").write_bytes(b"")
     yaml_path = root / "data.yaml"
-    write_yolo_dataset_yaml(yaml_path, ["m0", "m1", "m2"], {"train": "images/train", "val": "images/val"}, kpt_shape=[5, 3])
+    write_yolo_dataset_yaml(
+        yaml_path, ["m0", "m1", "m2"], {"train": "images/train", "val": "images/val"}, kpt_shape=[5, 3]
+    )
     return yaml_path
 
 
@@ -86,7 +88,10 @@ def test_label_path_for_replaces_last_images_folder() -> None:
 
 
 def test_yolo_labels_round_trip_with_keypoints(tmp_path: Path) -> None:
-    labels = np.array([[1, 0.5, 0.25, 0.2, 0.1, 0.41, 0.21, 2, 0.59, 0.21, 2, 0.59, 0.29, 1, 0.41, 0.29, 2, 0.5, 0.25, 2]], dtype=np.float32)
+    labels = np.array(
+        [[1, 0.5, 0.25, 0.2, 0.1, 0.41, 0.21, 2, 0.59, 0.21, 2, 0.59, 0.29, 1, 0.41, 0.29, 2, 0.5, 0.25, 2]],
+        dtype=np.float32,
+    )
     write_yolo_labels(tmp_path / "a.txt", labels)
     back = read_yolo_labels(tmp_path / "a.txt", 3, (5, 3))
     np.testing.assert_allclose(back, labels, atol=1e-6)
@@ -115,7 +120,9 @@ def test_yolo_label_errors_name_file_and_line(tmp_path: Path, line: str, message
 
 def test_yolo_keypoint_errors(tmp_path: Path) -> None:
     path = tmp_path / "labels.txt"
-    path.write_text("0 0.5 0.5 0.2 0.2 0.4 0.4 2 0.6 0.4 2\n0 0.5 0.5 0.2 0.2 0.4 0.4 2\n0 0.5 0.5 0.2 0.2 1.4 0.4 2 0.6 0.4 3\n0 0.5 0.5 0.2 0.2 1.4 0.4 0 0.6 0.4 2\n")
+    path.write_text(
+        "0 0.5 0.5 0.2 0.2 0.4 0.4 2 0.6 0.4 2\n0 0.5 0.5 0.2 0.2 0.4 0.4 2\n0 0.5 0.5 0.2 0.2 1.4 0.4 2 0.6 0.4 3\n0 0.5 0.5 0.2 0.2 1.4 0.4 0 0.6 0.4 2\n"
+    )
     rows, problems = parse_yolo_labels(path, 1, (2, 3))
     assert len(rows) == 2  # line 4: an unlabelled keypoint (v = 0) may lie anywhere
     messages = [(p.line, str(p)) for p in problems]

@@ -26,7 +26,7 @@ def error_detail(error: FormatError) -> str:
         return detail
     prefix = f"{error.path}:{error.line}: " if error.line is not None else f"{error.path}: "
     text = str(error)
-    return text[len(prefix):] if text.startswith(prefix) else text
+    return text[len(prefix) :] if text.startswith(prefix) else text
 
 
 def raise_first(problems: list[FormatError]) -> None:

@@ -55,14 +55,24 @@ def parse_pairs_csv(path: str | os.PathLike) -> tuple[list[PairRecord], list[For
     missing = [name for name in PAIR_COLUMNS if name not in header]
     if missing:
         found = ",".join(header) if header else "nothing"
-        return [], [format_error(path, f"missing column(s) {', '.join(missing)}; expected header image_a,image_b,label[,...], found {found}", 1)]
+        return [], [
+            format_error(
+                path,
+                f"missing column(s) {', '.join(missing)}; expected header image_a,image_b,label[,...], found {found}",
+                1,
+            )
+        ]
     base = path.parent.resolve()
     records: list[PairRecord] = []
     problems: list[FormatError] = []
     for row in reader:
         line = reader.line_num
         if None in row:
-            problems.append(format_error(path, f"{len(header) + len(row[None])} fields but the header has {len(header)}", line))
+            problems.append(
+                format_error(
+                    path, f"{len(header) + len(row[None])} fields but the header has {len(header)}", line
+                )
+            )
             continue
         row = {key.strip(): (value or "").strip() for key, value in row.items()}
         if not any(row.values()):
@@ -78,12 +88,18 @@ def parse_pairs_csv(path: str | os.PathLike) -> tuple[list[PairRecord], list[For
         except ValueError:
             label_value = float("nan")
         if label_value not in (0.0, 1.0):
-            problems.append(format_error(path, f"field label: {label_text!r} is not 0 or 1 (1 = same place)", line))
+            problems.append(
+                format_error(path, f"field label: {label_text!r} is not 0 or 1 (1 = same place)", line)
+            )
             bad = True
         if bad:
             continue
         extras = {key: value for key, value in row.items() if key not in PAIR_COLUMNS}
-        records.append(PairRecord(_resolve(base, row["image_a"]), _resolve(base, row["image_b"]), int(label_value), extras, line))
+        records.append(
+            PairRecord(
+                _resolve(base, row["image_a"]), _resolve(base, row["image_b"]), int(label_value), extras, line
+            )
+        )
     if not records and not problems:
         problems.append(format_error(path, "no pairs found"))
     return records, problems
@@ -99,14 +115,18 @@ def read_pairs_csv(path: str | os.PathLike) -> list[PairRecord]:
 def format_pairs_csv(rows: Iterable[dict[str, object]], extra_columns: Sequence[str] = ()) -> str:
     """CSV text for ``rows`` (dicts with image_a, image_b, label and ``extra_columns``)."""
     buffer = io.StringIO(newline="")
-    writer = csv.DictWriter(buffer, fieldnames=[*PAIR_COLUMNS, *extra_columns], extrasaction="ignore", lineterminator="\n")
+    writer = csv.DictWriter(
+        buffer, fieldnames=[*PAIR_COLUMNS, *extra_columns], extrasaction="ignore", lineterminator="\n"
+    )
     writer.writeheader()
     for row in rows:
         writer.writerow({key: ("" if value is None else value) for key, value in row.items()})
     return buffer.getvalue()
 
 
-def write_pairs_csv(path: str | os.PathLike, rows: Iterable[dict[str, object]], extra_columns: Sequence[str] = ()) -> None:
+def write_pairs_csv(
+    path: str | os.PathLike, rows: Iterable[dict[str, object]], extra_columns: Sequence[str] = ()
+) -> None:
     """Write a pairs CSV atomically. Image paths should already be relative to ``path``'s folder."""
     atomic_write_text(path, format_pairs_csv(rows, extra_columns))
 
@@ -115,6 +135,11 @@ def records_to_rows(records: Iterable[PairRecord], csv_dir: str | os.PathLike) -
     """Rows with paths relative to ``csv_dir`` (for writing records read elsewhere)."""
     base = Path(csv_dir).resolve()
     return [
-        {"image_a": os.path.relpath(r.image_a, base), "image_b": os.path.relpath(r.image_b, base), "label": r.label, **r.extras}
+        {
+            "image_a": os.path.relpath(r.image_a, base),
+            "image_b": os.path.relpath(r.image_b, base),
+            "label": r.label,
+            **r.extras,
+        }
         for r in records
     ]

@@ -55,7 +55,9 @@ def load_yaml_mapping(path: str | os.PathLike) -> dict[str, Any]:
     except yaml.YAMLError as error:
         mark = getattr(error, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
-        raise format_error(path, f"not valid YAML ({getattr(error, 'problem', None) or error})", line) from None
+        raise format_error(
+            path, f"not valid YAML ({getattr(error, 'problem', None) or error})", line
+        ) from None
     except (OSError, UnicodeDecodeError) as error:
         raise format_error(path, f"cannot read ({error})") from None
     if not isinstance(data, dict):
@@ -72,7 +74,9 @@ def parse_names(path: Path, raw: Any, nc: Any = None, key: str = "names") -> lis
         except (TypeError, ValueError):
             raise format_error(path, f"field {key}: dict keys must be integer class ids", line) from None
         if ids != list(range(len(ids))):
-            raise format_error(path, f"field {key}: class ids must be 0..{len(ids) - 1} without gaps, found {ids}", line)
+            raise format_error(
+                path, f"field {key}: class ids must be 0..{len(ids) - 1} without gaps, found {ids}", line
+            )
         names = [str(raw[k] if k in raw else raw[str(k)]) for k in ids]
     elif isinstance(raw, list):
         names = [str(name) for name in raw]
@@ -81,7 +85,9 @@ def parse_names(path: Path, raw: Any, nc: Any = None, key: str = "names") -> lis
     if not names:
         raise format_error(path, f"field {key}: no classes", line)
     if nc is not None and nc != len(names):
-        raise format_error(path, f"field nc: {nc} but {key} lists {len(names)} classes", yaml_field_line(path, "nc"))
+        raise format_error(
+            path, f"field nc: {nc} but {key} lists {len(names)} classes", yaml_field_line(path, "nc")
+        )
     return names
 
 
@@ -90,7 +96,11 @@ def parse_kpt_shape(path: Path, raw: Any) -> tuple[int, int] | None:
         return None
     ok = isinstance(raw, (list, tuple)) and len(raw) == 2 and all(isinstance(v, int) for v in raw)
     if not ok or raw[0] < 1 or raw[1] not in (2, 3):
-        raise format_error(path, f"field kpt_shape: expected [K, D] with K >= 1 and D in (2, 3), found {raw!r}", yaml_field_line(path, "kpt_shape"))
+        raise format_error(
+            path,
+            f"field kpt_shape: expected [K, D] with K >= 1 and D in (2, 3), found {raw!r}",
+            yaml_field_line(path, "kpt_shape"),
+        )
     return int(raw[0]), int(raw[1])
 
 
@@ -135,7 +145,11 @@ class YoloDataset:
     def images(self, split: str) -> list[Path]:
         """Sorted image paths of ``split``; FormatError if the YAML does not define it."""
         if split not in self.splits:
-            raise format_error(self.yaml_path, f"no {split!r} split; defined: {', '.join(self.splits) or 'none'}", yaml_field_line(self.yaml_path, split))
+            raise format_error(
+                self.yaml_path,
+                f"no {split!r} split; defined: {', '.join(self.splits) or 'none'}",
+                yaml_field_line(self.yaml_path, split),
+            )
         images: list[Path] = []
         for source in self.splits[split]:
             images.extend(list_images(source))
@@ -170,7 +184,11 @@ def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
         sources = []
         for entry in entries:
             if not isinstance(entry, str):
-                raise format_error(yaml_path, f"field {split}: expected a folder, a .txt list or a list of them, found {entry!r}", yaml_field_line(yaml_path, split))
+                raise format_error(
+                    yaml_path,
+                    f"field {split}: expected a folder, a .txt list or a list of them, found {entry!r}",
+                    yaml_field_line(yaml_path, split),
+                )
             source = Path(entry)
             sources.append(source if source.is_absolute() else (root / source).resolve())
         splits[split] = sources
@@ -209,7 +227,9 @@ def parse_yolo_labels(
     except FileNotFoundError:
         return np.zeros((0, width), dtype=np.float32), [format_error(path, "label file not found")]
     except (OSError, UnicodeDecodeError) as error:
-        return np.zeros((0, width), dtype=np.float32), [format_error(path, f"cannot read label file ({error})")]
+        return np.zeros((0, width), dtype=np.float32), [
+            format_error(path, f"cannot read label file ({error})")
+        ]
     tol = COORDINATE_TOLERANCE
     for line, raw in enumerate(text.splitlines(), start=1):
         fields = raw.split()
@@ -239,7 +259,9 @@ def parse_yolo_labels(
         if w <= 0 or h <= 0:
             bad(f"non-positive box size w={w:g} h={h:g}")
             row_ok = False
-        outside = [name for name, v in (("cx", cx), ("cy", cy), ("w", w), ("h", h)) if not -tol <= v <= 1 + tol]
+        outside = [
+            name for name, v in (("cx", cx), ("cy", cy), ("w", w), ("h", h)) if not -tol <= v <= 1 + tol
+        ]
         if outside:
             bad(f"box {', '.join(outside)} outside [0, 1] (coordinates must be normalised by the image size)")
             row_ok = False
@@ -263,7 +285,9 @@ def parse_yolo_labels(
     return array, problems
 
 
-def read_yolo_labels(path: str | os.PathLike, num_classes: int, kpt_shape: Sequence[int] | None = None) -> np.ndarray:
+def read_yolo_labels(
+    path: str | os.PathLike, num_classes: int, kpt_shape: Sequence[int] | None = None
+) -> np.ndarray:
     """(N, 5 [+ K*D]) float32 labels of one file; raises the first FormatError (file and line)."""
     array, problems = parse_yolo_labels(path, num_classes, kpt_shape)
     raise_first(problems)
@@ -274,7 +298,9 @@ def format_yolo_labels(labels: np.ndarray) -> str:
     """Label-file text: class as an integer, coordinates with 6 decimals."""
     lines = []
     for row in np.asarray(labels, dtype=np.float64).reshape(len(labels), -1) if len(labels) else []:
-        numbers = [str(int(round(row[0])))] + [f"{v:.6f}".rstrip("0").rstrip(".") if v != int(v) else str(int(v)) for v in row[1:]]
+        numbers = [str(int(round(row[0])))] + [
+            f"{v:.6f}".rstrip("0").rstrip(".") if v != int(v) else str(int(v)) for v in row[1:]
+        ]
         lines.append(" ".join(numbers))
     return "\n".join(lines) + ("\n" if lines else "")
 
