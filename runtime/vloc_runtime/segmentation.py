@@ -1,0 +1,195 @@
+"""Semantic segmentation (and boxes) from an exported YOLOv5 multi-task ONNX file.
+
+The network takes RGB in [0, 1], (N, 3, H, W) at the ``input_size`` in its metadata, the
+image stretched to that size (no letterbox, so every pixel keeps a class). Outputs, by name:
+``detections`` (N, A, 5 + nc: cx, cy, w, h in input pixels, objectness, class scores) and
+``seg_logits`` (N, C, H, W) or ``seg_class_ids`` (N, H, W). The pipeline returns the class-id
+image at the original resolution, its colour rendering, and boxes after Gaussian soft-NMS
+(sigma 0.5, seed 003) or standard NMS.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from vloc_runtime.subcommands import CommandError
+
+TASK = "segment"
+
+
+def prepare_segmentation_image(image_bgr: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
+    """BGR uint8 (H, W, 3) -> RGB float32 (3, h, w) in [0, 1], stretched with bilinear interpolation.
+
+    The training datamodule calls this very function, so training and runtime see the same tensors.
+    """
+    if image_bgr.ndim == 2:
+        image_bgr = cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
+    height, width = input_size
+    if image_bgr.shape[:2] != (height, width):
+        image_bgr = cv2.resize(image_bgr, (width, height), interpolation=cv2.INTER_LINEAR)
+    rgb = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+
+
+def colour_mask(class_ids: np.ndarray, palette: list[list[int]], ignore_index: int | None = 255) -> np.ndarray:
+    """BGR uint8 rendering of a class-id image with the model's RGB palette; unknown ids black."""
+    lookup = np.zeros((256, 3), dtype=np.uint8)
+    for index, (red, green, blue) in enumerate(palette[:256]):
+        lookup[index] = (blue, green, red)
+    if ignore_index is not None and 0 <= ignore_index < 256:
+        lookup[ignore_index] = 0
+    return lookup[np.clip(class_ids, 0, 255).astype(np.uint8)]
+
+
+def box_iou_matrix(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
+    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
+    intersection = np.clip(bottom_right - top_left, 0, None).prod(axis=2)
+    area_a = (boxes_a[:, 2:] - boxes_a[:, :2]).prod(axis=1)
+    area_b = (boxes_b[:, 2:] - boxes_b[:, :2]).prod(axis=1)
+    return intersection / np.maximum(area_a[:, None] + area_b[None, :] - intersection, 1e-9)
+
+
+def _nms_numpy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, soft: bool, sigma: float,
+               score_threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """Indices kept and their (decayed) scores, by decreasing score. Boxes are xyxy, one class."""
+    remaining = np.arange(len(scores))
+    current = scores.astype(np.float64).copy()
+    ious = box_iou_matrix(boxes, boxes)
+    kept, kept_scores = [], []
+    while remaining.size:
+        best = int(np.argmax(current[remaining]))
+        index = remaining[best]
+        if current[index] < score_threshold:
+            break
+        kept.append(index)
+        kept_scores.append(current[index])
+        remaining = np.delete(remaining, best)
+        if soft:
+            current[remaining] *= np.exp(-(ious[index, remaining] ** 2) / sigma)
+            remaining = remaining[current[remaining] >= score_threshold]
+        else:
+            remaining = remaining[ious[index, remaining] <= iou_threshold]
+    return np.asarray(kept, dtype=np.int64), np.asarray(kept_scores, dtype=np.float32)
+
+
+def postprocess_detections(raw: np.ndarray, scale_xy: tuple[float, float], conf_threshold: float = 0.25,
+                           iou_threshold: float = 0.45, soft: bool = True, sigma: float = 0.5,
+                           max_detections: int = 300) -> np.ndarray:
+    """(A, 5 + nc) decoded predictions of one image -> (K, 6) x1, y1, x2, y2, score, class in original pixels.
+
+    Score = objectness x best class score; NMS runs per class (boxes offset by class).
+    """
+    if raw.size == 0:
+        return np.zeros((0, 6), dtype=np.float32)
+    class_scores = raw[:, 5:] * raw[:, 4:5] if raw.shape[1] > 5 else raw[:, 4:5]
+    class_ids = class_scores.argmax(axis=1)
+    scores = class_scores[np.arange(len(raw)), class_ids]
+    keep = scores > conf_threshold
+    if not keep.any():
+        return np.zeros((0, 6), dtype=np.float32)
+    centre, size = raw[keep, :2], raw[keep, 2:4]
+    boxes = np.concatenate((centre - size / 2, centre + size / 2), axis=1).astype(np.float64)
+    scores, class_ids = scores[keep], class_ids[keep]
+    offsets = class_ids[:, None].astype(np.float64) * (boxes.max() + 1.0)
+    kept, kept_scores = _nms_numpy(boxes + offsets, scores, iou_threshold, soft, sigma, score_threshold=0.001)
+    if soft:  # soft-NMS keeps decayed boxes; the confidence threshold still applies to their final score
+        mask = kept_scores > conf_threshold
+        kept, kept_scores = kept[mask], kept_scores[mask]
+    order = np.argsort(-kept_scores, kind="stable")[:max_detections]
+    kept, kept_scores = kept[order], kept_scores[order]
+    result = np.zeros((len(kept), 6), dtype=np.float32)
+    result[:, :4] = boxes[kept] * np.array([scale_xy[0], scale_xy[1], scale_xy[0], scale_xy[1]])
+    result[:, 4] = kept_scores
+    result[:, 5] = class_ids[kept]
+    return result
+
+
+@dataclass(frozen=True)
+class SegmentationContext:
+    original_size: tuple[int, int]  # (height, width) of the input image
+
+
+@dataclass
+class SegmentationResult:
+    class_ids: np.ndarray  # (H, W) uint8 at the original resolution
+    colour: np.ndarray  # (H, W, 3) BGR
+    boxes: np.ndarray  # (K, 6) x1, y1, x2, y2, score, class id, original pixels
+    class_names: list[str] = field(default_factory=list)
+    box_names: list[str] = field(default_factory=list)
+
+
+class Segmenter:
+    """Image -> semantic image (+ boxes), split into preprocess / infer / postprocess for ``vloc-bench``."""
+
+    def __init__(self, model_path: str | Path, conf_threshold: float | None = None, iou_threshold: float | None = None,
+                 soft_nms: bool | None = None, providers: list[str] | None = None):
+        from vloc_runtime.model import load_onnx
+
+        self.model = load_onnx(model_path, TASK, providers)
+        meta: dict[str, Any] = self.model.metadata
+        self.input_size = self.model.input_size
+        self.class_names = [str(n) for n in meta.get("class_names", [])]
+        self.box_names = [str(n) for n in meta.get("box_class_names", [])]
+        self.palette = meta.get("palette") or []
+        ignore = meta.get("ignore_index", 255)
+        self.ignore_index = int(ignore) if ignore is not None else None
+        self.conf_threshold = float(conf_threshold if conf_threshold is not None else meta.get("conf_threshold", 0.25))
+        self.iou_threshold = float(iou_threshold if iou_threshold is not None else meta.get("iou_threshold", 0.45))
+        self.soft_nms = bool(soft_nms if soft_nms is not None else meta.get("nms", "soft") == "soft")
+        self.sigma = float(meta.get("soft_nms_sigma", 0.5))
+        names = self.model.output_names
+        self.seg_output = next((i for i, n in enumerate(names) if n.startswith("seg")), None)
+        self.det_output = next((i for i, n in enumerate(names) if n == "detections"), None)
+        if self.seg_output is None and self.det_output is None:
+            raise CommandError(f"{model_path}: outputs {names} hold neither 'detections' nor 'seg_logits'/'seg_class_ids'")
+        if self.seg_output is not None and not self.class_names:
+            raise CommandError(f"{model_path}: metadata lacks class_names for the segmentation output")
+
+    def preprocess(self, image_bgr: np.ndarray) -> tuple[np.ndarray, SegmentationContext]:
+        if image_bgr is None or image_bgr.size == 0:
+            raise CommandError("empty image")
+        tensor = prepare_segmentation_image(image_bgr, self.input_size)[None]
+        return tensor, SegmentationContext(original_size=(int(image_bgr.shape[0]), int(image_bgr.shape[1])))
+
+    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
+        return self.model.run(tensor)
+
+    def class_ids_at_input(self, outputs: list[np.ndarray]) -> np.ndarray | None:
+        """(h, w) class ids at the network resolution, from logits (argmax) or ids."""
+        if self.seg_output is None:
+            return None
+        seg = outputs[self.seg_output][0]
+        return seg.argmax(axis=0).astype(np.uint8) if seg.ndim == 3 else seg.astype(np.uint8)
+
+    def postprocess(self, outputs: list[np.ndarray], context: SegmentationContext) -> SegmentationResult:
+        height, width = context.original_size
+        if self.seg_output is not None:
+            seg = outputs[self.seg_output][0]
+            if seg.ndim == 3 and (seg.shape[1], seg.shape[2]) != (height, width):
+                # resize logits, not labels, so class boundaries land between pixels as in training
+                channels = [cv2.resize(plane, (width, height), interpolation=cv2.INTER_LINEAR) for plane in seg]
+                class_ids = np.argmax(np.stack(channels), axis=0).astype(np.uint8)
+            elif seg.ndim == 3:
+                class_ids = seg.argmax(axis=0).astype(np.uint8)
+            else:
+                class_ids = cv2.resize(seg.astype(np.uint8), (width, height), interpolation=cv2.INTER_NEAREST)
+            colour = colour_mask(class_ids, self.palette, self.ignore_index)
+        else:
+            class_ids = np.zeros((height, width), dtype=np.uint8)
+            colour = np.zeros((height, width, 3), dtype=np.uint8)
+        boxes = np.zeros((0, 6), dtype=np.float32)
+        if self.det_output is not None:
+            scale = (width / self.input_size[1], height / self.input_size[0])
+            boxes = postprocess_detections(outputs[self.det_output][0], scale, self.conf_threshold,
+                                           self.iou_threshold, self.soft_nms, self.sigma)
+        return SegmentationResult(class_ids, colour, boxes, self.class_names, self.box_names)
+
+    def __call__(self, image_bgr: np.ndarray) -> SegmentationResult:
+        tensor, context = self.preprocess(image_bgr)
+        return self.postprocess(self.infer(tensor), context)
