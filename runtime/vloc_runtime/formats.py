@@ -33,12 +33,23 @@ class FormatError(ValueError):
         self.line = line
 
 
+def _chmod_like_open(fd: int) -> None:
+    """mkstemp creates 0600 files; give the final file the mode a plain open() would (0666 & ~umask)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        os.fchmod(fd, 0o666 & ~umask)
+    except (AttributeError, OSError):  # no fchmod on Windows: keep mkstemp's mode
+        pass
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` so that readers see either the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        _chmod_like_open(fd)
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
             handle.flush()

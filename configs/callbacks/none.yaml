@@ -1,0 +1,2 @@
+# No callbacks at all (no checkpoints): for quick experiments only.
+{}

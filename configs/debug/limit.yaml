@@ -1,0 +1,9 @@
+# @package _global_
+# A short real run: few batches per epoch, few epochs, checkpoints and logs as usual.
+#   vloc-train experiment=siamese_yolov5 debug=limit
+experiment_name: debug_limit
+trainer:
+  max_epochs: 2
+  limit_train_batches: 5
+  limit_val_batches: 3
+  limit_test_batches: 3

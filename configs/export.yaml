@@ -1,0 +1,23 @@
+# vloc-export: write the network of a checkpoint to ONNX and verify it with onnxruntime.
+#   vloc-export ckpt_path=outputs/.../checkpoints/best.ckpt [export.out=model.onnx] [export.opset=17]
+defaults:
+  - paths: default
+  - hydra: default
+  - _self_
+
+experiment_name: export
+seed: 0
+ckpt_path: ???
+export:
+  # Output file; default: <run>/<experiment>.onnx next to the checkpoint's run directory.
+  out: null
+  opset: 17
+  # Random inputs compared between PyTorch and onnxruntime after export.
+  verify_batches: 3
+  verify_batch_size: 2
+  # Largest acceptable |torch - onnxruntime| on any output element.
+  tolerance: 1.0e-4
+
+hydra:
+  run:
+    dir: ${paths.log_dir}/export/${now:%Y-%m-%d_%H-%M-%S}

@@ -1,0 +1,6 @@
+# Every logged scalar per step/epoch in <run>/csv/metrics.csv.
+csv:
+  _target_: lightning.pytorch.loggers.CSVLogger
+  save_dir: ${paths.output_dir}
+  name: csv
+  version: ""

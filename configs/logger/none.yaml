@@ -1,0 +1,2 @@
+# No loggers (e.g. for benchmarks of training speed).
+{}

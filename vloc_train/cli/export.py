@@ -1,0 +1,66 @@
+"""``vloc-export ckpt_path=P [export.out=F.onnx] [export.opset=17]``: checkpoint -> verified ONNX file.
+
+Rebuilds the module from the checkpoint (class, hyperparameters and weights are in it),
+exports ``export_model()`` with a dynamic batch axis and the vloc metadata, then runs
+onnxruntime against PyTorch on fresh random inputs and prints the max abs difference.
+Fails (exit 2) when that difference exceeds ``export.tolerance``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+import hydra
+from omegaconf import DictConfig
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.export.onnx_export import export_onnx, verify_onnx
+from vloc_train.lit.base import load_module_from_checkpoint, read_checkpoint
+from vloc_train.run import errors, provenance, spine
+
+log = logging.getLogger("vloc_train.export")
+
+
+def default_onnx_path(ckpt_path: Path, experiment: str) -> Path:
+    """<run>/<experiment>.onnx for a checkpoint inside <run>/checkpoints/, else beside the checkpoint."""
+    run_dir = ckpt_path.parent.parent if ckpt_path.parent.name == "checkpoints" else ckpt_path.parent
+    return run_dir / f"{experiment or ckpt_path.stem}.onnx"
+
+
+def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -> Path:
+    """Export and verify one checkpoint; returns the ONNX path."""
+    checkpoint = read_checkpoint(ckpt_path)
+    module = load_module_from_checkpoint(ckpt_path)
+    run_config = module.vloc_config or {}
+    experiment = str(run_config.get("experiment_name") or "")
+    target = Path(out) if out else default_onnx_path(ckpt_path, experiment)
+    exported_from = {
+        "checkpoint": str(ckpt_path), "config_hash": provenance.config_hash(run_config), "git_sha": provenance.git_sha(),
+        "experiment": experiment, "epoch": str(checkpoint.get("epoch", "")), "global_step": str(checkpoint.get("global_step", "")),
+    }  # fmt: skip
+    result = export_onnx(module, target, opset=int(settings.opset), exported_from=exported_from)
+    max_abs_diff = verify_onnx(module, result.path, batches=int(settings.verify_batches), batch_size=int(settings.verify_batch_size))
+    print(f"exported {result.path} ({result.path.stat().st_size / 1e6:.2f} MB, task {module.task}); "
+          f"onnxruntime vs PyTorch max abs diff {max_abs_diff:.3e}")  # fmt: skip
+    if max_abs_diff > float(settings.tolerance):
+        raise CommandError(f"{result.path}: onnxruntime differs from PyTorch by {max_abs_diff:.3e} > tolerance {settings.tolerance}")
+    return result.path
+
+
+@hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="export")
+def hydra_main(cfg: DictConfig) -> None:
+    with errors.user_errors("vloc-export"):
+        out = Path(cfg.export.out) if cfg.export.out else None
+        export_checkpoint(Path(cfg.ckpt_path), out, cfg.export)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = spine.hydra_argv(argv)
+    sys.argv = [sys.argv[0], *argv]
+    return errors.run_cli("vloc-export", hydra_main, argv, spine.CONFIG_DIR, ())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,98 @@
+"""``vloc-train experiment=NAME [k=v ...]``: train one run, test it on its best checkpoint.
+
+Hydra composes configs/train.yaml with the experiment; this builds the datamodule, the
+task's module, callbacks, loggers and trainer from it, fits, re-validates and tests the
+best checkpoint, and writes metrics.json and plots/ into the run directory
+(outputs/<task>/<experiment>/<time>/). ``ckpt_path=<run>/checkpoints/last.ckpt`` resumes
+that run in place. ``-m`` sweeps; the return value (the task's monitored metric) is
+what sweepers optimise.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+from omegaconf import DictConfig, OmegaConf
+
+from vloc_train.lit.base import check_checkpoint_task, read_checkpoint
+from vloc_train.run import errors, provenance, results, spine
+
+log = logging.getLogger("vloc_train.train")
+CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "logger", "callbacks", "debug", "hparams_search", "hydra")
+
+
+def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Fit and test as configured; returns (metrics.json content, built objects)."""
+    started = time.perf_counter()
+    spine.log_lightning_to_file()
+    L.seed_everything(cfg.seed, workers=True)
+    if cfg.get("generate_data"):
+        from vloc_train.run.quickstart import ensure_dataset
+
+        ensure_dataset(**OmegaConf.to_container(cfg.generate_data, resolve=True))  # type: ignore[arg-type]
+    if cfg.get("ckpt_path"):
+        check_checkpoint_task(read_checkpoint(cfg.ckpt_path), cfg.task.name, cfg.ckpt_path)
+    datamodule = spine.build_datamodule(cfg)
+    module = spine.build_module(cfg)
+    module.vloc_config = spine.run_config(cfg)
+    trainer: L.Trainer = hydra.utils.instantiate(
+        cfg.trainer, callbacks=spine.instantiate_group(cfg.get("callbacks")), logger=spine.instantiate_group(cfg.get("logger")) or False
+    )
+    if cfg.get("train", True):
+        log.info("fitting %s on %s", cfg.model._target_, cfg.data._target_)
+        trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+    best = trainer.checkpoint_callback.best_model_path if trainer.checkpoint_callback else ""
+    if cfg.get("test", True):
+        # Validate the best checkpoint again so val metrics (and any threshold chosen on val) belong to it.
+        trainer.validate(module, datamodule=datamodule, ckpt_path=best or None)
+        trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
+    output_dir = Path(cfg.paths.output_dir)
+    metrics: dict[str, Any] = {}
+    if trainer.is_global_zero:
+        metrics = results.flat_stage_metrics(module)
+        metrics.update(results.network_cost(module))
+        config_dict = OmegaConf.to_container(cfg, resolve=True)
+        metrics.update(
+            seed=int(cfg.seed), git_sha=provenance.git_sha(), config_hash=provenance.config_hash(config_dict),  # type: ignore[arg-type]
+            task=cfg.task.name, experiment=cfg.experiment_name, monitor=cfg.task.monitor, best_checkpoint=best,
+            epochs=trainer.current_epoch, global_step=trainer.global_step, duration_s=round(time.perf_counter() - started, 1),
+            tags=list(cfg.get("tags") or []),
+        )  # fmt: skip
+        figures = results.save_plots(module, Path(cfg.paths.plots_dir))
+        results.log_figures_to_tensorboard(trainer, figures)
+        results.write_metrics_json(output_dir / "metrics.json", metrics)
+        log.info("metrics %s -> %s", {k: v for k, v in metrics.items() if "/" in k}, output_dir / "metrics.json")
+        if cfg.get("export_onnx") and best:
+            from vloc_train.cli.export import export_checkpoint
+
+            metrics["onnx"] = str(export_checkpoint(Path(best), None, OmegaConf.create({"opset": 17, "verify_batches": 2, "verify_batch_size": 2, "tolerance": 1e-4})))
+        if cfg.get("after_run"):
+            hydra.utils.call(cfg.after_run, run_dir=str(output_dir), metrics=metrics)
+    return metrics, {"module": module, "datamodule": datamodule, "trainer": trainer}
+
+
+@hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="train")
+def hydra_main(cfg: DictConfig) -> float | None:
+    with errors.user_errors("vloc-train"):
+        metrics, objects = train(cfg)
+    monitored = metrics.get(cfg.task.monitor)
+    if monitored is None:  # e.g. test=false: fall back to what the trainer last logged
+        value = objects["trainer"].callback_metrics.get(cfg.task.monitor)
+        monitored = float(value) if value is not None else None
+    return monitored
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = spine.resume_overrides(spine.hydra_argv(argv))
+    sys.argv = [sys.argv[0], *argv]
+    return errors.run_cli("vloc-train", hydra_main, argv, spine.CONFIG_DIR, CHOICE_GROUPS)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Export a VlocModule's network to ONNX (dynamic batch, vloc metadata) and verify it.
+
+The exported graph is ``module.export_model()`` (eval mode, BatchNorm fused) on
+``module.export_example_input()``. ``metadata_props`` = the module's own
+``export_metadata()`` plus ``vloc_task``, ``input_size``, ``input_format``,
+``exported_from`` and ``vloc_format_version``, which the runtime's ``load_onnx`` checks.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import onnx
+import torch
+from torch import nn
+from vloc_runtime.formats import atomic_write_bytes
+from vloc_runtime.model import FORMAT_VERSION, load_onnx
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.lit.base import VlocModule
+
+MIN_OPSET = 17
+INPUT_NAME = "images"
+DEFAULT_INPUT_FORMAT = {"layout": "NCHW", "channels": "RGB", "range": "0-1"}
+
+
+@dataclass(frozen=True)
+class ExportResult:
+    path: Path
+    metadata: dict[str, str]
+    max_abs_diff: float | None = None
+
+
+def _export_network(module: VlocModule) -> tuple[nn.Module, torch.Tensor]:
+    # A deep copy keeps fusing and eval() from touching the module that is still training/testing.
+    exported = copy.deepcopy(module).cpu()
+    network = exported.export_model().cpu().eval()
+    example = exported.export_example_input(1).cpu()
+    return network, example
+
+
+def build_metadata(module: VlocModule, example: torch.Tensor, exported_from: dict[str, str]) -> dict[str, str]:
+    metadata: dict[str, str] = {
+        "input_size": json.dumps([int(example.shape[-2]), int(example.shape[-1])]),
+        "input_format": json.dumps(DEFAULT_INPUT_FORMAT),
+    }
+    for key, value in module.export_metadata().items():
+        metadata[key] = value if isinstance(value, str) else json.dumps(value)
+    # The contract keys come last so no module can override them by accident.
+    metadata["vloc_task"] = module.task
+    metadata["vloc_format_version"] = str(FORMAT_VERSION)
+    metadata["exported_from"] = json.dumps(exported_from, sort_keys=True)
+    return metadata
+
+
+def _to_onnx_bytes(network: nn.Module, example: torch.Tensor, output_names: list[str], opset: int) -> bytes:
+    dynamic_axes = {INPUT_NAME: {0: "batch"}, **{name: {0: "batch"} for name in output_names}}
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        # The TorchScript exporter is deprecated but exports these CNNs exactly and in a
+        # second, where the torch.export path takes several; it is the fallback below.
+        warnings.simplefilter("ignore")
+        try:
+            torch.onnx.export(
+                network, (example,), buffer, input_names=[INPUT_NAME], output_names=output_names,
+                dynamic_axes=dynamic_axes, opset_version=opset, dynamo=False,
+            )  # fmt: skip
+        except Exception:
+            buffer = io.BytesIO()
+            torch.onnx.export(
+                network, (example,), buffer, input_names=[INPUT_NAME], output_names=output_names,
+                dynamic_axes=dynamic_axes, opset_version=opset, dynamo=True, verbose=False,
+            )  # fmt: skip
+    return buffer.getvalue()
+
+
+def export_onnx(module: VlocModule, out: str | Path, opset: int = MIN_OPSET, exported_from: dict[str, str] | None = None) -> ExportResult:
+    """Write ``module``'s network to ``out`` atomically; returns the path and the metadata written."""
+    if opset < MIN_OPSET:
+        raise CommandError(f"export.opset must be >= {MIN_OPSET}, got {opset}")
+    if not module.task:
+        raise CommandError(f"{type(module).__name__} sets no task; it cannot be exported")
+    network, example = _export_network(module)
+    output_names = module.export_output_names()
+    model_proto = onnx.load_from_string(_to_onnx_bytes(network, example, output_names, opset))
+    metadata = build_metadata(module, example, exported_from or {})
+    del model_proto.metadata_props[:]
+    for key, value in metadata.items():
+        entry = model_proto.metadata_props.add()
+        entry.key, entry.value = key, value
+    model_proto.doc_string = f"vloc {module.task} model ({type(module).__name__})"
+    onnx.checker.check_model(model_proto)
+    out = Path(out)
+    atomic_write_bytes(out, model_proto.SerializeToString())
+    return ExportResult(path=out, metadata=metadata)
+
+
+@torch.no_grad()
+def verify_onnx(
+    module: VlocModule, path: str | Path, batches: int = 3, batch_size: int = 2, seed: int = 0
+) -> float:
+    """Max |torch - onnxruntime| over all outputs on fresh random inputs (batch != export batch)."""
+    network, example = _export_network(module)
+    onnx_model = load_onnx(path, module.task)
+    generator = torch.Generator().manual_seed(seed)
+    worst = 0.0
+    for _ in range(batches):
+        inputs = torch.rand((batch_size, *example.shape[1:]), generator=generator, dtype=example.dtype)
+        expected = network(inputs)
+        expected_list = list(expected) if isinstance(expected, list | tuple) else [expected]
+        actual = onnx_model.run(inputs.numpy())
+        if len(actual) != len(expected_list):
+            raise CommandError(f"{path}: onnxruntime gives {len(actual)} outputs, PyTorch {len(expected_list)}")
+        for reference, candidate in zip(expected_list, actual, strict=True):
+            reference_array = reference.detach().cpu().numpy()
+            if reference_array.shape != candidate.shape:
+                raise CommandError(f"{path}: output shape {candidate.shape} from onnxruntime, {reference_array.shape} from PyTorch")
+            worst = max(worst, float(np.max(np.abs(reference_array.astype(np.float64) - candidate.astype(np.float64)), initial=0.0)))
+    return worst
+
+
+def describe(metadata: dict[str, Any]) -> str:
+    return ", ".join(f"{key}={value}" for key, value in sorted(metadata.items()))

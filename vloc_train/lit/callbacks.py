@@ -1,0 +1,166 @@
+"""Callbacks and plugins of the training spine.
+
+- :class:`AtomicCheckpointIO`: Lightning's own save goes through an fsspec transaction
+  whose temporary file lives in the system temp dir, so the final move can be a
+  cross-device copy that a ``kill -9`` interrupts half-way. This writes next to the
+  target, fsyncs and ``os.replace``-s: a reader sees the old or the whole new file.
+- :class:`EMA`: exponential moving average of the weights. Validation and test run on
+  the average; checkpoints hold the average as ``state_dict`` (what eval and export
+  use) and the raw weights in the callback state (what resuming continues from).
+- :class:`EpochSeed`: reseeds every RNG at each training epoch start from (seed, epoch),
+  so epoch k shuffles and augments identically in a resumed and an uninterrupted run.
+- :class:`TensorBoardSamples`: a few input images per validation epoch to TensorBoard.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from lightning.fabric.utilities.seed import seed_everything
+from lightning.pytorch.loggers import TensorBoardLogger
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+from vloc_runtime.formats import _chmod_like_open
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """torch.save to a temporary file in the checkpoint's directory, fsync, then os.replace."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: str | os.PathLike, storage_options: Any = None) -> None:
+        if storage_options is not None:
+            raise TypeError(f"{type(self).__name__} takes no storage_options, got {storage_options!r}")
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            _chmod_like_open(fd)
+            with os.fdopen(fd, "wb") as handle:
+                torch.save(checkpoint, handle)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+
+def _float_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {name: tensor.detach().clone() for name, tensor in module.state_dict().items()}
+
+
+class EMA(L.Callback):
+    """Exponential moving average of all floating-point weights and buffers.
+
+    The effective decay ramps up as ``decay * (1 - exp(-step / warmup_steps))`` so the
+    average is not dominated by the random initialisation early in training.
+    """
+
+    def __init__(self, decay: float = 0.999, warmup_steps: int = 100):
+        if not 0.0 < decay < 1.0:
+            raise ValueError(f"EMA decay must be in (0, 1), got {decay}")
+        self.decay = decay
+        self.warmup_steps = max(int(warmup_steps), 1)
+        self.average: dict[str, torch.Tensor] | None = None
+        self.updates = 0
+        self._raw_backup: dict[str, torch.Tensor] | None = None
+        self._raw_to_restore: dict[str, torch.Tensor] | None = None
+
+    def current_decay(self) -> float:
+        return self.decay * (1.0 - float(torch.exp(torch.tensor(-self.updates / self.warmup_steps))))
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._raw_to_restore is not None:
+            # Resumed: the checkpoint's state_dict was the average; training continues from the raw weights.
+            pl_module.load_state_dict(self._raw_to_restore)
+            self._raw_to_restore = None
+        if self.average is None:
+            self.average = _float_state(pl_module)
+        self.average = {name: tensor.to(pl_module.device) for name, tensor in self.average.items()}
+
+    @torch.no_grad()
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
+        assert self.average is not None
+        self.updates += 1
+        decay = self.current_decay()
+        for name, tensor in pl_module.state_dict().items():
+            average = self.average[name]
+            if tensor.dtype.is_floating_point:
+                average.mul_(decay).add_(tensor.detach(), alpha=1.0 - decay)
+            else:
+                average.copy_(tensor)
+
+    def _swap_in_average(self, pl_module: L.LightningModule) -> None:
+        if self.average is None or self._raw_backup is not None:
+            return
+        self._raw_backup = _float_state(pl_module)
+        pl_module.load_state_dict(self.average)
+
+    def _swap_out_average(self, pl_module: L.LightningModule) -> None:
+        if self._raw_backup is not None:
+            pl_module.load_state_dict(self._raw_backup)
+            self._raw_backup = None
+
+    def on_validation_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.state.fn == "fit":
+            self._swap_in_average(pl_module)
+
+    def on_validation_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # Runs before ModelCheckpoint (Lightning calls checkpoint callbacks last), so the raw
+        # weights are back in the module when the checkpoint is written.
+        self._swap_out_average(pl_module)
+
+    def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        if self.average is not None and self._raw_backup is None:
+            checkpoint["state_dict"] = {name: tensor.detach().clone() for name, tensor in self.average.items()}
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        self._module = pl_module
+
+    def state_dict(self) -> dict[str, Any]:
+        # The raw (non-averaged) weights travel in the callback state so a resumed run
+        # continues training from them, not from the average in the checkpoint's state_dict.
+        module = getattr(self, "_module", None)
+        raw = self._raw_backup if self._raw_backup is not None else (_float_state(module) if module is not None else None)
+        return {"average": self.average, "updates": self.updates, "raw": raw}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.average = state_dict.get("average")
+        self.updates = int(state_dict.get("updates", 0))
+        self._raw_to_restore = state_dict.get("raw")
+
+
+class EpochSeed(L.Callback):
+    """Seed torch, numpy and random with ``seed + epoch`` before each training epoch's data is drawn."""
+
+    def __init__(self, seed: int = 0):
+        self.seed = int(seed)
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # Lightning creates the epoch's DataLoader iterator after this hook, so the sampler's
+        # shuffle and the workers' base seed are drawn from the RNG state set here.
+        seed_everything(self.seed + trainer.current_epoch + 1000 * trainer.global_rank, workers=True, verbose=False)
+
+
+class TensorBoardSamples(L.Callback):
+    """Log the module's ``tensorboard_samples(batch)`` for the first validation batch of an epoch."""
+
+    def __init__(self, every_n_epochs: int = 1):
+        self.every_n_epochs = max(int(every_n_epochs), 1)
+
+    def on_validation_batch_end(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int, dataloader_idx: int = 0
+    ) -> None:
+        if batch_idx != 0 or trainer.sanity_checking or trainer.current_epoch % self.every_n_epochs:
+            return
+        samples_of = getattr(pl_module, "tensorboard_samples", None)
+        if samples_of is None:
+            return
+        for logger in trainer.loggers:
+            if isinstance(logger, TensorBoardLogger):
+                for tag, image in samples_of(batch).items():
+                    logger.experiment.add_image(tag, image, global_step=trainer.global_step)
