@@ -1,0 +1,289 @@
+"""``vloc-runtime pnp``: the UAV's position in the world from markers seen in each image.
+
+Examples::
+
+    # detector + PnP, scored against the split's true poses, grouped by camera angle / altitude
+    vloc-runtime pnp --model lightv8n.onnx --camera datasets/markers/camera.yaml \\
+        --markers datasets/markers/markers.csv --images datasets/markers/images/test \\
+        --truth datasets/markers/poses/test.txt --keypoints refined --out outputs/pnp/lightv8n
+    # geometry only: ground-truth boxes (or corners) from the labels instead of a detector
+    vloc-runtime pnp --oracle-labels datasets/markers/labels/test --keypoints label-corners ...
+
+Writes ``OUT/trajectory.tum`` (localised frames; timestamp = frame index in sorted
+file-name order, as the dataset's poses.txt), ``OUT/poses.csv`` (every frame: status,
+position, orientation, markers used, reprojection error, and errors when --truth is
+given) and, with --truth, ``OUT/metrics.json``; the JSON summary is printed on stdout.
+Frames that cannot be solved (too few markers, collinear markers, unknown ids, a pose
+below the ground) get a status and the run goes on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vloc_runtime.calibration import IMAGE_SUFFIXES
+from vloc_runtime.formats import (
+    FormatError,
+    Trajectory,
+    atomic_write_text,
+    read_camera_yaml,
+    read_markers_csv,
+    read_trajectory,
+    write_tum,
+)
+from vloc_runtime.positioning import (
+    KEYPOINT_MODES,
+    STATUSES,
+    MarkerPositioner,
+    PoseEstimate,
+    PositioningPipeline,
+    read_marker_labels,
+)
+from vloc_runtime.subcommands import CommandError
+from vloc_runtime.trajectory_metrics import positioning_report
+
+CSV_COLUMNS = (
+    "image", "timestamp", "status", "x", "y", "z", "qx", "qy", "qz", "qw", "markers_used", "num_points",
+    "num_inliers", "reprojection_error_px", "method", "message",
+)  # fmt: skip
+TRUTH_COLUMNS = ("true_x", "true_y", "true_z", "err_x_cm", "err_y_cm", "err_z_cm", "err_3d_cm")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = __doc__.split("\n\n", 1)[1]
+    parser.add_argument(
+        "--model",
+        type=Path,
+        help="exported marker detector (vloc_task=detect); not needed with --oracle-labels",
+    )
+    parser.add_argument(
+        "--camera", type=Path, required=True, help="OpenCV FileStorage camera.yaml (intrinsics + distortion)"
+    )
+    parser.add_argument(
+        "--markers",
+        type=Path,
+        required=True,
+        help="marker map CSV: id,x,y,z,size_m,yaw_deg (class id = marker id)",
+    )
+    parser.add_argument(
+        "--images",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="folder of images, processed in sorted name order",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        metavar="DIR",
+        help="where trajectory.tum, poses.csv, metrics.json go",
+    )
+    parser.add_argument(
+        "--truth", type=Path, help="true camera-to-world poses (TUM or KITTI), one per image in sorted order"
+    )
+    parser.add_argument(
+        "--keypoints",
+        choices=KEYPOINT_MODES,
+        default="box-centre",
+        help="box-centre: marker centre = box centre (the paper); refined: fit each marker's square inside its box; "
+        "label-corners: corners from --oracle-labels (geometry only)",
+    )
+    parser.add_argument(
+        "--oracle-labels", type=Path, metavar="DIR", help="YOLO labels to use instead of the detector's boxes"
+    )
+    parser.add_argument(
+        "--meta",
+        type=Path,
+        help="per-image CSV with tilt_deg, altitude_m (default: <set>/meta/<split>.csv if present)",
+    )
+    parser.add_argument(
+        "--score-threshold", type=float, help="detector confidence threshold (default: the model's metadata)"
+    )
+    parser.add_argument(
+        "--ransac-threshold", type=float, default=6.0, help="RANSAC reprojection threshold in px (default 6)"
+    )
+    parser.add_argument(
+        "--ransac-min-markers", type=int, default=5, help="use RANSAC from this many markers on (default 5)"
+    )
+
+
+def list_frames(directory: Path) -> list[Path]:
+    if not directory.is_dir():
+        raise CommandError(f"{directory}: not a directory of images")
+    images = sorted(p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if not images:
+        raise CommandError(f"{directory}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return images
+
+
+def default_meta_path(images: Path) -> Path | None:
+    """``<set>/images/<split>`` -> ``<set>/meta/<split>.csv`` (the markers dataset layout)."""
+    if images.parent.name == "images":
+        candidate = images.parent.parent / "meta" / f"{images.name}.csv"
+        return candidate if candidate.is_file() else None
+    return None
+
+
+def read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
+    """tilt_deg and altitude_m per image from a meta CSV (column ``image`` = file name)."""
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        columns = reader.fieldnames or []
+        if "image" not in columns:
+            raise FormatError(path, f"missing column image; found {','.join(columns)}", 1)
+        rows = {Path(row["image"]).name: row for row in reader}
+    groups: dict[str, list[object]] = {}
+    for column in ("tilt_deg", "altitude_m"):
+        if column not in columns:
+            continue
+        labels = []
+        for image in images:
+            row = rows.get(image.name)
+            if row is None:
+                raise FormatError(path, f"no row for image {image.name}")
+            try:
+                value = float(row[column])
+            except ValueError:
+                raise FormatError(
+                    path, f"field {column}: {row[column]!r} for {image.name} is not a number"
+                ) from None
+            labels.append(round(value) if column == "tilt_deg" else round(value, 1))
+        groups[column] = labels
+    return groups
+
+
+def _make_detector(model: Path, score_threshold: float | None):
+    from vloc_runtime.detection import Detector  # owned by the detection pipeline
+
+    return Detector(model) if score_threshold is None else Detector(model, score_threshold=score_threshold)
+
+
+def run(args: argparse.Namespace) -> dict:
+    camera = read_camera_yaml(args.camera)
+    markers = read_markers_csv(args.markers)
+    images = list_frames(args.images)
+    if args.keypoints == "label-corners" and args.oracle_labels is None:
+        raise CommandError(
+            "--keypoints label-corners needs --oracle-labels (the label keypoints are the corners)"
+        )
+    if args.oracle_labels is None and args.model is None:
+        raise CommandError("give --model (a detector ONNX file) or --oracle-labels (ground-truth boxes)")
+    if args.oracle_labels is not None and not args.oracle_labels.is_dir():
+        raise CommandError(f"{args.oracle_labels}: not a directory of YOLO label files")
+    truth = read_trajectory(args.truth) if args.truth else None
+    if truth is not None and len(truth) != len(images):
+        raise CommandError(
+            f"{args.truth}: {len(truth)} poses for {len(images)} images; expected one pose per image in sorted order"
+        )
+    meta_path = args.meta or default_meta_path(args.images)
+    groups = read_groups(meta_path, images) if meta_path else {}
+
+    positioner = MarkerPositioner(
+        camera,
+        markers,
+        args.keypoints,
+        ransac_min_markers=args.ransac_min_markers,
+        ransac_threshold_px=args.ransac_threshold,
+    )
+    pipeline = (
+        PositioningPipeline(_make_detector(args.model, args.score_threshold), positioner)
+        if args.oracle_labels is None
+        else None
+    )
+
+    estimates: list[PoseEstimate] = []
+    started = time.perf_counter()
+    for index, path in enumerate(_progress(images, "pnp")):
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise CommandError(f"{path}: not a readable image")
+        if (image.shape[1], image.shape[0]) != (camera.image_width, camera.image_height):
+            raise CommandError(
+                f"{path}: image is {image.shape[1]}x{image.shape[0]} but {args.camera} describes "
+                f"{camera.image_width}x{camera.image_height}; calibrate this camera mode or resize consistently"
+            )
+        if pipeline is None:
+            label = args.oracle_labels / f"{path.stem}.txt"
+            estimates.append(
+                positioner.estimate(read_marker_labels(label, camera.image_width, camera.image_height), image)
+            )
+        else:
+            estimates.append(pipeline(image))
+    elapsed = time.perf_counter() - started
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    localised = [i for i, e in enumerate(estimates) if e.ok]
+    trajectory = Trajectory(
+        np.array(localised, dtype=np.float64),
+        np.array([estimates[i].position for i in localised]).reshape(-1, 3),
+        np.array([estimates[i].quaternion for i in localised]).reshape(-1, 4),
+    )
+    write_tum(args.out / "trajectory.tum", trajectory)
+    atomic_write_text(args.out / "poses.csv", _poses_csv(images, estimates, truth))
+
+    counts = {status: sum(e.status == status for e in estimates) for status in STATUSES}
+    summary: dict = {
+        "frames": len(images),
+        "status_counts": {k: v for k, v in counts.items() if v},
+        "keypoints": args.keypoints,
+        "source": "oracle-labels" if pipeline is None else str(args.model),
+        "fps_sequential": len(images) / elapsed if elapsed > 0 else math.nan,
+        "trajectory": str(args.out / "trajectory.tum"),
+        "poses_csv": str(args.out / "poses.csv"),
+    }
+    if truth is not None:
+        report = positioning_report(
+            [e.position if e.ok else None for e in estimates], truth.positions, groups
+        )
+        summary.update(report)
+        atomic_write_text(args.out / "metrics.json", json.dumps(summary, indent=2) + "\n")
+        print(
+            f"localised {report['localised']}/{report['frames']}; mean abs error X {report['err_x_cm']:.2f} cm, "
+            f"Y {report['err_y_cm']:.2f} cm, Z {report['err_z_cm']:.2f} cm, 3D {report['err_3d_cm']:.2f} cm",
+            file=sys.stderr,
+        )
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _poses_csv(images: list[Path], estimates: list[PoseEstimate], truth: Trajectory | None) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS + (TRUTH_COLUMNS if truth is not None else ()))
+    for index, (path, estimate) in enumerate(zip(images, estimates)):
+        pose = [f"{v:.6f}" for v in estimate.position] if estimate.ok else [""] * 3
+        quaternion = [f"{v:.8f}" for v in estimate.quaternion] if estimate.ok else [""] * 4
+        error = f"{estimate.reprojection_error_px:.4f}" if estimate.ok else ""
+        row = [path.name, index, estimate.status, *pose, *quaternion, " ".join(map(str, estimate.markers_used)),
+               estimate.num_points, estimate.num_inliers, error, estimate.method, estimate.message]  # fmt: skip
+        if truth is not None:
+            true_position = truth.positions[index]
+            row += [f"{v:.6f}" for v in true_position]
+            if estimate.ok:
+                difference = (estimate.position - true_position) * 100
+                row += [f"{abs(v):.4f}" for v in difference] + [f"{np.linalg.norm(difference):.4f}"]
+            else:
+                row += [""] * 4
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+def _progress(items: list[Path], label: str):
+    """A progress bar on stderr when rich is installed (it is not a runtime dependency)."""
+    try:
+        from rich.progress import track
+    except ImportError:
+        return items
+    return track(items, description=label, console=None, transient=True, disable=not sys.stderr.isatty())

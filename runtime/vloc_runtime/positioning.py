@@ -1,0 +1,586 @@
+"""Camera position in the world from markers seen in one image (seed 002's PnP stage).
+
+Each detected marker (class id = marker id in ``markers.csv``) gives image keypoints
+that are matched to its known world keypoints, and ``cv2.solvePnP`` turns the 2D-3D
+correspondences into the camera pose; the camera centre is C = -R^T t.
+
+Keypoint sources (``keypoints=``):
+
+- ``box-centre``: one point per marker, the box centre matched to the marker centre, as
+  the paper does. Needs 4 markers, and is biased under oblique views: the box centre is
+  not the image of the marker centre.
+- ``refined``: inside each box the marker's dark square is fitted with a quadrilateral
+  (Otsu threshold, largest contour, polygon fit, a line fitted to each side, corners as
+  line intersections, then ``cornerSubPix``). Its 4 corners and the diagonal intersection
+  (the exact projective image of the centre) give 5 points per marker. A square has no
+  visible orientation here, so each marker's corner labelling (one of 4 cyclic shifts)
+  is chosen from a first pose from the marker centres (4+ markers) or by trying every
+  combination (2-3 markers).
+- ``label-corners``: the 4 corners + centre given with the observation (ground-truth
+  labels or a keypoint head), in the documented order; isolates geometry.
+
+Flag choice: coplanar world points -> IPPE (both of its solutions are kept, and the one
+with the camera above the ground and in front of the markers wins); otherwise SQPNP; then
+Levenberg-Marquardt refinement (``solvePnPRefineLM``). With 5 or more markers RANSAC
+(AP3P minimal samples) first rejects outlier markers (a wrong class id puts a marker at the wrong place).
+
+Degenerate frames get a status and no pose; the caller goes on with the next frame.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from vloc_runtime.formats import CameraModel, FormatError, Marker
+from vloc_runtime.geometry import rotation_to_quaternion
+
+KEYPOINT_MODES = ("box-centre", "refined", "label-corners")
+
+STATUS_OK = "ok"
+STATUS_NO_MARKERS = "no_markers"
+STATUS_UNKNOWN_MARKER = "unknown_marker"
+STATUS_TOO_FEW_POINTS = "too_few_points"
+STATUS_COLLINEAR = "collinear"
+STATUS_AMBIGUOUS = "ambiguous_orientation"
+STATUS_PNP_FAILED = "pnp_failed"
+STATUS_BEHIND_GROUND = "behind_ground"
+STATUSES = (
+    STATUS_OK,
+    STATUS_NO_MARKERS,
+    STATUS_UNKNOWN_MARKER,
+    STATUS_TOO_FEW_POINTS,
+    STATUS_COLLINEAR,
+    STATUS_AMBIGUOUS,
+    STATUS_PNP_FAILED,
+    STATUS_BEHIND_GROUND,
+)
+
+
+@dataclass(frozen=True)
+class MarkerObservation:
+    """One marker in one image: its id, its box in pixels and, when known, its 5 keypoints (4 corners, centre)."""
+
+    marker_id: int
+    box_xyxy: np.ndarray
+    score: float = 1.0
+    keypoints: np.ndarray | None = None  # (5, 2) pixels, documented corner order, then the centre
+
+
+@dataclass
+class PoseEstimate:
+    """The result for one frame. ``position`` is the camera centre in the world frame (metres)."""
+
+    status: str
+    position: np.ndarray | None = None
+    quaternion: np.ndarray | None = None  # camera-to-world rotation, x y z w
+    rvec: np.ndarray | None = None
+    tvec: np.ndarray | None = None
+    markers_used: list[int] = field(default_factory=list)
+    num_points: int = 0
+    num_inliers: int = 0
+    reprojection_error_px: float = math.nan
+    method: str = ""
+    message: str = ""
+    unknown_marker_ids: list[int] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == STATUS_OK
+
+
+def camera_centre(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    """C = -R^T t for OpenCV's world-to-camera (rvec, tvec)."""
+    rotation, _ = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))
+    return -rotation.T @ np.asarray(tvec, dtype=np.float64).reshape(3)
+
+
+def _spread(points: np.ndarray) -> np.ndarray:
+    """Singular values of the centred points: how far they extend along their principal axes."""
+    centred = points - points.mean(axis=0)
+    return np.linalg.svd(centred, compute_uv=False)
+
+
+def are_collinear(points: np.ndarray, tolerance: float = 1e-3) -> bool:
+    """True when the points lie (nearly) on one line: the second principal extent is tiny next to the first."""
+    values = _spread(np.asarray(points, dtype=np.float64))
+    return values.size < 2 or values[0] <= 0 or values[1] <= tolerance * values[0]
+
+
+def are_coplanar(points: np.ndarray, tolerance: float = 1e-6) -> bool:
+    values = _spread(np.asarray(points, dtype=np.float64))
+    return values.size < 3 or values[2] <= tolerance * max(values[0], 1e-12)
+
+
+def _signed_area(polygon: np.ndarray) -> float:
+    x, y = polygon[:, 0], polygon[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+def _line_intersection(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray | None:
+    """Intersection of two lines given as (vx, vy, x0, y0)."""
+    (ax, ay, px, py), (bx, by, qx, qy) = line_a, line_b
+    determinant = ax * (-by) - ay * (-bx)
+    if abs(determinant) < 1e-9:
+        return None
+    s = ((qx - px) * (-by) - (qy - py) * (-bx)) / determinant
+    return np.array([px + s * ax, py + s * ay])
+
+
+def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
+    """The image of a planar square's centre: where its diagonals cross (projective, unlike the box centre)."""
+    c = np.asarray(corners, dtype=np.float64)
+    point = _line_intersection(np.r_[c[2] - c[0], c[0]], np.r_[c[3] - c[1], c[1]])
+    return c.mean(axis=0) if point is None else point
+
+
+def refine_marker_quad(
+    grey: np.ndarray, box_xyxy: Sequence[float], margin: float = 0.15
+) -> np.ndarray | None:
+    """The 4 image corners of the dark marker square inside ``box_xyxy`` (clockwise on screen), or None.
+
+    The order starts at an arbitrary corner: which physical corner is first is decided
+    by the caller from the pose geometry.
+    """
+    height, width = grey.shape[:2]
+    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
+    pad_x, pad_y = margin * (x1 - x0) + 2, margin * (y1 - y0) + 2
+    left, top = max(int(math.floor(x0 - pad_x)), 0), max(int(math.floor(y0 - pad_y)), 0)
+    right, bottom = min(int(math.ceil(x1 + pad_x)), width), min(int(math.ceil(y1 + pad_y)), height)
+    if right - left < 8 or bottom - top < 8:
+        return None
+    roi = grey[top:bottom, left:right]
+    _, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    # Fill the pattern inside the dark border so the outer outline is one solid blob.
+    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return None
+    box_area = max((x1 - x0) * (y1 - y0), 1.0)
+    contour = max(contours, key=cv2.contourArea)
+    if cv2.contourArea(contour) < 0.25 * box_area:
+        return None
+    hull = cv2.convexHull(contour)
+    perimeter = cv2.arcLength(hull, True)
+    quad = None
+    for fraction in (0.02, 0.04, 0.06, 0.08, 0.1):
+        approx = cv2.approxPolyDP(hull, fraction * perimeter, True)
+        if len(approx) == 4:
+            quad = approx.reshape(4, 2).astype(np.float64)
+            break
+    if quad is None:
+        return None
+    quad = _fit_sides(contour.reshape(-1, 2).astype(np.float64), quad)
+    if quad is None:
+        return None
+    if _signed_area(quad) < 0:
+        quad = quad[::-1].copy()
+    side = min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
+    window = int(np.clip(side / 8, 2, 6))
+    refined = cv2.cornerSubPix(
+        roi,
+        quad.reshape(-1, 1, 2).astype(np.float32),
+        (window, window),
+        (-1, -1),
+        (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01),
+    ).reshape(4, 2)
+    # cornerSubPix can wander off on a blurred corner; keep the line-fit corner then.
+    moved = np.linalg.norm(refined - quad, axis=1)
+    quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
+    return quad + np.array([left, top], dtype=np.float64)
+
+
+def _fit_sides(contour: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
+    """Refit each side of ``quad`` as a least-squares line through the contour points near it."""
+    lines = []
+    for index in range(4):
+        start, end = quad[index], quad[(index + 1) % 4]
+        direction = end - start
+        length = float(np.linalg.norm(direction))
+        if length < 3:
+            return None
+        direction /= length
+        normal = np.array([-direction[1], direction[0]])
+        relative = contour - start
+        along = relative @ direction
+        across = np.abs(relative @ normal)
+        # Leave out the rounded ends near the corners; keep points hugging the side.
+        keep = (along > 0.15 * length) & (along < 0.85 * length) & (across < max(2.0, 0.05 * length))
+        if keep.sum() < 3:
+            lines.append(np.r_[direction, start])
+            continue
+        lines.append(
+            cv2.fitLine(contour[keep].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
+            .reshape(4)
+            .astype(np.float64)
+        )
+    corners = []
+    for index in range(4):
+        point = _line_intersection(lines[index - 1], lines[index])
+        if point is None:
+            return None
+        corners.append(point)
+    corners = np.array(corners)
+    if np.max(np.linalg.norm(corners - quad, axis=1)) > 0.25 * np.max(
+        np.linalg.norm(quad - quad.mean(axis=0), axis=1)
+    ):
+        return quad
+    return corners
+
+
+@dataclass(frozen=True)
+class _MarkerPoints:
+    marker: Marker
+    centre: np.ndarray  # (2,)
+    corners: np.ndarray | None  # (4, 2) clockwise on screen, first corner unknown (refined) or known (labels)
+    corners_ordered: bool
+
+
+class MarkerPositioner:
+    """Markers in, camera pose out. Thread-compatible: keeps no per-frame state."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        markers: dict[int, Marker],
+        keypoints: str = "box-centre",
+        ransac_min_markers: int = 5,
+        ransac_threshold_px: float = 6.0,
+        min_points: int = 4,
+    ):
+        if keypoints not in KEYPOINT_MODES:
+            raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
+        self.camera = camera
+        self.markers = markers
+        self.keypoints = keypoints
+        self.ransac_min_markers = ransac_min_markers
+        self.ransac_threshold_px = ransac_threshold_px
+        self.min_points = max(4, min_points)
+        self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
+        self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
+
+    # ---- keypoints -------------------------------------------------------------------
+
+    def _marker_points(self, observation: MarkerObservation, grey: np.ndarray | None) -> _MarkerPoints:
+        marker = self.markers[observation.marker_id]
+        box = np.asarray(observation.box_xyxy, dtype=np.float64)
+        box_centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+        if self.keypoints == "label-corners":
+            if observation.keypoints is None:
+                raise ValueError(
+                    "keypoints='label-corners' needs observations with keypoints (ground-truth labels)"
+                )
+            keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
+            return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
+        if self.keypoints == "refined" and grey is not None:
+            quad = refine_marker_quad(grey, box)
+            if quad is not None:
+                return _MarkerPoints(marker, diagonal_intersection(quad), quad, False)
+        return _MarkerPoints(marker, box_centre, None, False)
+
+    # ---- PnP ---------------------------------------------------------------------
+
+    def _solve(
+        self, object_points: np.ndarray, image_points: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, str] | None:
+        """Best pose for the points (camera above ground, points in front), LM-refined; None when none qualifies."""
+        planar = are_coplanar(object_points)
+        flag_name = "SOLVEPNP_IPPE" if planar else "SOLVEPNP_SQPNP"
+        flag = getattr(cv2, flag_name)
+        try:
+            count, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+                object_points, image_points, self._matrix, self._distortion, flags=flag
+            )
+        except cv2.error:
+            return None
+        candidates = []
+        for rvec, tvec in zip(rvecs[:count], tvecs[:count]):
+            rvec, tvec = rvec.reshape(3, 1).astype(np.float64), tvec.reshape(3, 1).astype(np.float64)
+            rvec, tvec = cv2.solvePnPRefineLM(
+                object_points, image_points, self._matrix, self._distortion, rvec, tvec
+            )
+            error = self._reprojection_rms(object_points, image_points, rvec, tvec)
+            candidates.append((not self._physically_valid(object_points, rvec, tvec), error, rvec, tvec))
+        if not candidates:
+            return None
+        candidates.sort(key=lambda item: (item[0], item[1]))
+        _, _, rvec, tvec = candidates[0]
+        return rvec.reshape(3), tvec.reshape(3), f"{flag_name}+LM"
+
+    def _physically_valid(self, object_points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> bool:
+        rotation, _ = cv2.Rodrigues(rvec)
+        depths = (object_points @ rotation.T + tvec.reshape(1, 3))[:, 2]
+        centre = camera_centre(rvec, tvec)
+        ground = float(np.min(object_points[:, 2]))
+        return bool(np.all(depths > 0) and centre[2] > ground)
+
+    def _reprojection_rms(
+        self, object_points: np.ndarray, image_points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray
+    ) -> float:
+        projected, _ = cv2.projectPoints(object_points, rvec, tvec, self._matrix, self._distortion)
+        residual = projected.reshape(-1, 2) - image_points.reshape(-1, 2)
+        return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+    def _project(self, points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+        projected, _ = cv2.projectPoints(
+            points.astype(np.float64), rvec, tvec, self._matrix, self._distortion
+        )
+        return projected.reshape(-1, 2)
+
+    @staticmethod
+    def _correspondences(
+        points: Sequence[_MarkerPoints], shifts: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        world, image = [], []
+        for marker_points, shift in zip(points, shifts):
+            world.append(marker_points.marker.center.reshape(1, 3))
+            image.append(marker_points.centre.reshape(1, 2))
+            if marker_points.corners is not None:
+                world.append(marker_points.marker.corners_world())
+                image.append(np.roll(marker_points.corners, -shift, axis=0))
+        return np.vstack(world).astype(np.float64), np.vstack(image).astype(np.float64)
+
+    def _choose_corner_shifts(self, points: list[_MarkerPoints]) -> list[int] | None:
+        """Which detected corner is the marker's first (top-left) corner, for each marker with unordered corners."""
+        unordered = [i for i, p in enumerate(points) if p.corners is not None and not p.corners_ordered]
+        shifts = [0] * len(points)
+        if not unordered:
+            return shifts
+        if len(points) >= 4:
+            centres_world = np.array([p.marker.center for p in points])
+            centres_image = np.array([p.centre for p in points])
+            if not are_collinear(centres_world):
+                first = self._solve(centres_world, centres_image)
+                if first is not None:
+                    rvec, tvec, _ = first
+                    for index in unordered:
+                        predicted = self._project(points[index].marker.corners_world(), rvec, tvec)
+                        costs = [
+                            np.sum((np.roll(points[index].corners, -s, axis=0) - predicted) ** 2)
+                            for s in range(4)
+                        ]
+                        shifts[index] = int(np.argmin(costs))
+                    return shifts
+        if len(unordered) == len(points) == 1:
+            return None  # one symmetric square: four equally good poses
+        best, best_error = None, math.inf
+        for combination in itertools.product(range(4), repeat=len(unordered)):
+            trial = list(shifts)
+            for index, shift in zip(unordered, combination):
+                trial[index] = shift
+            world, image = self._correspondences(points, trial)
+            solved = self._solve(world, image)
+            if solved is None or not self._physically_valid(world, *(v.reshape(3, 1) for v in solved[:2])):
+                continue
+            error = self._reprojection_rms(world, image, solved[0], solved[1])
+            if error < best_error:
+                best, best_error = trial, error
+        return best
+
+    # ---- the frame -------------------------------------------------------------------
+
+    def estimate(
+        self, observations: Sequence[MarkerObservation], image_bgr: np.ndarray | None = None
+    ) -> PoseEstimate:
+        """Pose from one frame's marker observations (``image_bgr`` is needed for ``refined`` keypoints)."""
+        if not observations:
+            return PoseEstimate(STATUS_NO_MARKERS, message="no markers detected")
+        unknown = sorted({o.marker_id for o in observations if o.marker_id not in self.markers})
+        # One observation per marker id: a duplicate id is a false detection, keep the most confident.
+        by_id: dict[int, MarkerObservation] = {}
+        for observation in observations:
+            if observation.marker_id in self.markers:
+                kept = by_id.get(observation.marker_id)
+                if kept is None or observation.score > kept.score:
+                    by_id[observation.marker_id] = observation
+        note = f"marker id(s) {unknown} not in markers.csv; ignored" if unknown else ""
+        if not by_id:
+            return PoseEstimate(STATUS_UNKNOWN_MARKER, message=note, unknown_marker_ids=unknown)
+        grey = None
+        if image_bgr is not None and self.keypoints == "refined":
+            grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
+        points = [self._marker_points(by_id[i], grey) for i in sorted(by_id)]
+        used = [p.marker.id for p in points]
+
+        def degenerate(status: str, message: str) -> PoseEstimate:
+            text = "; ".join(t for t in (message, note) if t)
+            return PoseEstimate(status, markers_used=used, message=text, unknown_marker_ids=unknown)
+
+        shifts = self._choose_corner_shifts(points)
+        if shifts is None:
+            if len(points) == 1:
+                return degenerate(
+                    STATUS_AMBIGUOUS, "one marker without orientation: its 4 rotations fit equally well"
+                )
+            return degenerate(STATUS_PNP_FAILED, "no corner labelling gave a valid pose")
+        world, image = self._correspondences(points, shifts)
+        if len(world) < self.min_points:
+            return degenerate(STATUS_TOO_FEW_POINTS, f"{len(world)} usable point(s), need {self.min_points}")
+        if are_collinear(world):
+            return degenerate(STATUS_COLLINEAR, f"the {len(points)} markers' points lie on one line")
+
+        inlier_mask = np.ones(len(world), dtype=bool)
+        method_prefix = ""
+        if len(points) >= self.ransac_min_markers:
+            inlier_mask, used = self._ransac_markers(points, shifts, world, image)
+            method_prefix = "RANSAC+"
+            if inlier_mask is None:
+                return degenerate(STATUS_PNP_FAILED, "RANSAC found no consistent marker set")
+        world_in, image_in = world[inlier_mask], image[inlier_mask]
+        if len(world_in) < self.min_points or are_collinear(world_in):
+            return degenerate(STATUS_TOO_FEW_POINTS, "too few consistent points after RANSAC")
+        solved = self._solve(world_in, image_in)
+        if solved is None:
+            return degenerate(STATUS_PNP_FAILED, "solvePnP found no solution")
+        rvec, tvec, method = solved
+        error = self._reprojection_rms(world_in, image_in, rvec, tvec)
+        position = camera_centre(rvec, tvec)
+        rotation, _ = cv2.Rodrigues(rvec.reshape(3, 1))
+        estimate = PoseEstimate(
+            STATUS_OK,
+            position=position,
+            quaternion=rotation_to_quaternion(rotation.T),
+            rvec=rvec,
+            tvec=tvec,
+            markers_used=used,
+            num_points=len(world),
+            num_inliers=int(inlier_mask.sum()),
+            reprojection_error_px=error,
+            method=method_prefix + method,
+            message=note,
+            unknown_marker_ids=unknown,
+        )
+        if not self._physically_valid(world_in, rvec.reshape(3, 1), tvec.reshape(3, 1)):
+            estimate.status = STATUS_BEHIND_GROUND
+            estimate.message = "; ".join(
+                t for t in ("pose puts the camera below the ground or the markers behind it", note) if t
+            )
+        return estimate
+
+    def _ransac_markers(
+        self, points: list[_MarkerPoints], shifts: list[int], world: np.ndarray, image: np.ndarray
+    ) -> tuple[np.ndarray | None, list[int]]:
+        """Inlier mask over points and the ids of the markers kept; a marker stays only if its centre is an inlier."""
+        ok, _, _, inliers = cv2.solvePnPRansac(
+            world,
+            image,
+            self._matrix,
+            self._distortion,
+            iterationsCount=200,
+            reprojectionError=self.ransac_threshold_px,
+            confidence=0.999,
+            # 4-point minimal samples (AP3P + a check point): EPnP's 5-point samples of a few
+            # coplanar, slightly biased box centres often yield no model at all.
+            flags=cv2.SOLVEPNP_AP3P,
+        )
+        if not ok or inliers is None:
+            return None, []
+        point_inlier = np.zeros(len(world), dtype=bool)
+        point_inlier[inliers.reshape(-1)] = True
+        mask = np.zeros(len(world), dtype=bool)
+        kept = []
+        start = 0
+        for marker_points in points:
+            count = 1 + (0 if marker_points.corners is None else 4)
+            block = point_inlier[start : start + count]
+            # Keep a marker only if most of its points agree: its keypoints stand or fall together.
+            if block.mean() >= 0.5:
+                mask[start : start + count] = True
+                kept.append(marker_points.marker.id)
+            start += count
+        return mask, kept
+
+
+def read_marker_labels(path: Path, image_width: int, image_height: int) -> list[MarkerObservation]:
+    """Ground-truth markers from a YOLO label file (``cls cx cy w h`` [+ ``x y v`` x 5]), in pixels.
+
+    Keypoints are kept only when all 5 are labelled and visible (v > 0).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return []
+    observations = []
+    for number, text in enumerate(path.read_text().splitlines(), start=1):
+        fields = text.split()
+        if not fields:
+            continue
+        if len(fields) not in (5, 5 + 15):
+            raise FormatError(
+                path,
+                f"expected 5 values (cls cx cy w h) or 20 (+ x y v for 5 keypoints), found {len(fields)}",
+                number,
+            )
+        try:
+            values = [float(v) for v in fields]
+        except ValueError:
+            raise FormatError(path, f"non-numeric value in {text.strip()!r}", number) from None
+        if values[0] != int(values[0]) or values[0] < 0:
+            raise FormatError(path, f"class {fields[0]!r} is not a non-negative integer", number)
+        cx, cy, w, h = (
+            values[1] * image_width,
+            values[2] * image_height,
+            values[3] * image_width,
+            values[4] * image_height,
+        )
+        box = np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
+        keypoints = None
+        if len(values) == 20:
+            triples = np.asarray(values[5:], dtype=np.float64).reshape(5, 3)
+            if np.all(triples[:, 2] > 0):
+                keypoints = triples[:, :2] * np.array([image_width, image_height])
+        observations.append(MarkerObservation(int(values[0]), box, 1.0, keypoints))
+    return observations
+
+
+def observations_from_detections(
+    boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarray
+) -> list[MarkerObservation]:
+    """A detector's boxes (class id = marker id) as marker observations."""
+    return [
+        MarkerObservation(int(c), np.asarray(b, dtype=np.float64), float(s))
+        for b, s, c in zip(
+            np.asarray(boxes_xyxy).reshape(-1, 4),
+            np.asarray(scores).reshape(-1),
+            np.asarray(class_ids).reshape(-1),
+        )
+    ]
+
+
+class PositioningPipeline:
+    """Detector + PnP with the runtime's pipeline shape (preprocess / infer / postprocess), so each stage can be timed.
+
+    ``detector`` is a ``vloc_runtime.detection.Detector`` (anything with ``preprocess``,
+    ``infer``, ``postprocess`` whose result has ``boxes_xyxy``, ``scores``, ``class_ids``).
+    """
+
+    def __init__(self, detector, positioner: MarkerPositioner):
+        self.detector = detector
+        self.positioner = positioner
+
+    def preprocess(self, image_bgr: np.ndarray):
+        tensor, context = self.detector.preprocess(image_bgr)
+        return tensor, (context, image_bgr)
+
+    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
+        return self.detector.infer(tensor)
+
+    def detections(self, outputs: list[np.ndarray], context) -> list[MarkerObservation]:
+        detector_context, _ = context
+        result = self.detector.postprocess(outputs, detector_context)
+        return observations_from_detections(result.boxes_xyxy, result.scores, result.class_ids)
+
+    def locate(self, observations: Sequence[MarkerObservation], context) -> PoseEstimate:
+        _, image_bgr = context
+        return self.positioner.estimate(observations, image_bgr)
+
+    def postprocess(self, outputs: list[np.ndarray], context) -> PoseEstimate:
+        return self.locate(self.detections(outputs, context), context)
+
+    def __call__(self, image_bgr: np.ndarray) -> PoseEstimate:
+        tensor, context = self.preprocess(image_bgr)
+        return self.postprocess(self.infer(tensor), context)

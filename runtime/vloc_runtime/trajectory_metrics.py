@@ -1,0 +1,226 @@
+"""Trajectory and positioning errors: per-axis MAE in cm, ATE with Umeyama alignment, RPE, drift.
+
+Keys follow DESIGN.md: positioning ``err_x_cm err_y_cm err_z_cm err_3d_cm`` and trajectory
+``ate_rmse_m rpe_trans_m rpe_rot_deg avg_drift_m``. Definitions (the same as evo's):
+
+- ATE: RMSE of the position differences after aligning the estimate to the reference
+  (Umeyama 1991: least-squares rotation + translation, ``sim3`` adds a scale).
+- RPE over ``delta`` frames: E_i = (Q_i^-1 Q_{i+d})^-1 (P_i^-1 P_{i+d}) for the reference Q and
+  estimate P; ``rpe_trans_m`` is the RMSE of |trans(E_i)|, ``rpe_rot_deg`` the RMSE of its angle.
+- ``avg_drift_m``: the mean position error when only the FIRST poses are made to coincide
+  (no global fit), i.e. how far a dead-reckoning estimate wanders on average.
+- per-axis errors are mean absolute differences of camera centres, in centimetres, over the
+  frames that were localised; ``localised_share`` is localised frames / reference frames.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from vloc_runtime.formats import Trajectory
+
+ALIGNMENTS = ("se3", "sim3", "none")
+
+
+def associate(
+    estimate: Trajectory, reference: Trajectory, max_difference: float = 0.01
+) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (estimate, reference) with timestamps within ``max_difference``, each reference used once."""
+    if len(estimate) == 0 or len(reference) == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    order = np.argsort(reference.timestamps)
+    sorted_times = reference.timestamps[order]
+    est_indices, ref_indices, taken = [], [], set()
+    for index, stamp in enumerate(estimate.timestamps):
+        position = int(np.searchsorted(sorted_times, stamp))
+        best = None
+        for candidate in (position - 1, position):
+            if 0 <= candidate < len(sorted_times):
+                difference = abs(sorted_times[candidate] - stamp)
+                if difference <= max_difference and (best is None or difference < best[0]):
+                    best = (difference, int(order[candidate]))
+        if best is not None and best[1] not in taken:
+            taken.add(best[1])
+            est_indices.append(index)
+            ref_indices.append(best[1])
+    return np.asarray(est_indices, dtype=int), np.asarray(ref_indices, dtype=int)
+
+
+def umeyama_alignment(
+    source: np.ndarray, target: np.ndarray, with_scale: bool = False
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """(R, t, s) minimising sum |target - (s R source + t)|^2 (Umeyama 1991)."""
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3:
+        raise ValueError(
+            f"alignment needs two (N, 3) arrays of equal shape, got {source.shape} and {target.shape}"
+        )
+    if len(source) < 3:
+        raise ValueError(f"alignment needs at least 3 matched poses, got {len(source)}")
+    mean_source, mean_target = source.mean(axis=0), target.mean(axis=0)
+    centred_source, centred_target = source - mean_source, target - mean_target
+    covariance = centred_target.T @ centred_source / len(source)
+    u, singular, vt = np.linalg.svd(covariance)
+    sign = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0:
+        sign[2, 2] = -1
+    rotation = u @ sign @ vt
+    variance = np.mean(np.sum(centred_source**2, axis=1))
+    scale = float(np.trace(np.diag(singular) @ sign) / variance) if with_scale and variance > 0 else 1.0
+    translation = mean_target - scale * rotation @ mean_source
+    return rotation, translation, scale
+
+
+def _aligned_positions(estimate: np.ndarray, reference: np.ndarray, align: str) -> np.ndarray:
+    if align not in ALIGNMENTS:
+        raise ValueError(f"align {align!r}: expected one of {', '.join(ALIGNMENTS)}")
+    if align == "none":
+        return estimate
+    rotation, translation, scale = umeyama_alignment(estimate, reference, with_scale=align == "sim3")
+    return scale * estimate @ rotation.T + translation
+
+
+def absolute_trajectory_error(estimate: np.ndarray, reference: np.ndarray, align: str = "se3") -> float:
+    """ATE RMSE (metres) of matched (N, 3) positions after the chosen alignment."""
+    aligned = _aligned_positions(np.asarray(estimate, float), np.asarray(reference, float), align)
+    return float(np.sqrt(np.mean(np.sum((aligned - reference) ** 2, axis=1))))
+
+
+def _rotation_angle_deg(rotation: np.ndarray) -> float:
+    cosine = np.clip((np.trace(rotation) - 1.0) / 2.0, -1.0, 1.0)
+    return math.degrees(math.acos(cosine))
+
+
+def relative_pose_error(estimate: np.ndarray, reference: np.ndarray, delta: int = 1) -> tuple[float, float]:
+    """(RMSE translation m, RMSE rotation deg) over frame pairs ``delta`` apart; inputs are (N, 4, 4) poses."""
+    estimate, reference = np.asarray(estimate, float), np.asarray(reference, float)
+    if len(estimate) <= delta:
+        return math.nan, math.nan
+    translations, angles = [], []
+    for i in range(len(estimate) - delta):
+        reference_step = np.linalg.inv(reference[i]) @ reference[i + delta]
+        estimate_step = np.linalg.inv(estimate[i]) @ estimate[i + delta]
+        error = np.linalg.inv(reference_step) @ estimate_step
+        translations.append(np.linalg.norm(error[:3, 3]))
+        angles.append(_rotation_angle_deg(error[:3, :3]))
+    return float(np.sqrt(np.mean(np.square(translations)))), float(np.sqrt(np.mean(np.square(angles))))
+
+
+def average_drift(estimate: np.ndarray, reference: np.ndarray) -> float:
+    """Mean position error (m) after moving the estimate so its first pose coincides with the reference's."""
+    estimate, reference = np.asarray(estimate, float), np.asarray(reference, float)
+    if len(estimate) == 0:
+        return math.nan
+    correction = reference[0] @ np.linalg.inv(estimate[0])
+    moved = np.einsum("ij,njk->nik", correction, estimate)
+    return float(np.mean(np.linalg.norm(moved[:, :3, 3] - reference[:, :3, 3], axis=1)))
+
+
+def trajectory_metrics(
+    estimate: Trajectory,
+    reference: Trajectory,
+    align: str = "se3",
+    delta: int = 1,
+    max_time_difference: float = 0.01,
+) -> dict[str, float]:
+    """ATE, RPE, drift and per-axis errors for an estimate against a reference trajectory."""
+    est_index, ref_index = associate(estimate, reference, max_time_difference)
+    matched = len(est_index)
+    result: dict[str, float] = {
+        "frames": len(reference),
+        "matched": matched,
+        "localised_share": matched / len(reference) if len(reference) else 0.0,
+    }
+    if matched == 0:
+        raise ValueError(
+            "no estimated pose matches a reference timestamp; check that both files use the same time base"
+        )
+    est_matrices = estimate.matrices()[est_index]
+    ref_matrices = reference.matrices()[ref_index]
+    est_positions, ref_positions = est_matrices[:, :3, 3], ref_matrices[:, :3, 3]
+    result.update(axis_errors_cm(est_positions, ref_positions))
+    if matched >= 3 or align == "none":
+        result["ate_rmse_m"] = absolute_trajectory_error(est_positions, ref_positions, align)
+    else:
+        result["ate_rmse_m"] = math.nan
+    result["rpe_trans_m"], result["rpe_rot_deg"] = relative_pose_error(est_matrices, ref_matrices, delta)
+    result["avg_drift_m"] = average_drift(est_matrices, ref_matrices)
+    result["align"] = align
+    result["rpe_delta_frames"] = delta
+    return result
+
+
+def axis_errors_cm(estimate: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    """Mean absolute error per axis and mean 3D error, in centimetres, of matched (N, 3) positions."""
+    estimate, reference = (
+        np.asarray(estimate, float).reshape(-1, 3),
+        np.asarray(reference, float).reshape(-1, 3),
+    )
+    if len(estimate) == 0:
+        return {"err_x_cm": math.nan, "err_y_cm": math.nan, "err_z_cm": math.nan, "err_3d_cm": math.nan}
+    difference = (estimate - reference) * 100.0
+    mae = np.mean(np.abs(difference), axis=0)
+    return {
+        "err_x_cm": float(mae[0]),
+        "err_y_cm": float(mae[1]),
+        "err_z_cm": float(mae[2]),
+        "err_3d_cm": float(np.mean(np.linalg.norm(difference, axis=1))),
+    }
+
+
+def positioning_report(
+    estimates: Sequence[np.ndarray | None],
+    truths: np.ndarray,
+    groups: Mapping[str, Sequence[object]] | None = None,
+) -> dict:
+    """Per-axis errors over localised frames plus the localised share, overall and per group value.
+
+    ``estimates[i]`` is frame i's camera centre or None when it was not localised;
+    ``groups`` maps a grouping name (``tilt_deg``) to one label per frame; each gets a
+    ``by_<name>`` entry keyed by label.
+    """
+    truths = np.asarray(truths, dtype=np.float64).reshape(-1, 3)
+    if len(estimates) != len(truths):
+        raise ValueError(f"{len(estimates)} estimates but {len(truths)} true poses")
+
+    def summarise(indices: Sequence[int]) -> dict:
+        localised = [i for i in indices if estimates[i] is not None]
+        errors = axis_errors_cm(
+            np.array([estimates[i] for i in localised]).reshape(-1, 3), truths[list(localised)].reshape(-1, 3)
+        )
+        return {
+            **errors,
+            "frames": len(indices),
+            "localised": len(localised),
+            "localised_share": len(localised) / max(len(indices), 1),
+        }
+
+    report = summarise(range(len(truths)))
+    for name, labels in (groups or {}).items():
+        if len(labels) != len(truths):
+            raise ValueError(f"group {name!r} has {len(labels)} labels for {len(truths)} frames")
+        by_label: dict[str, list[int]] = {}
+        for index, label in enumerate(labels):
+            by_label.setdefault(_label_text(label), []).append(index)
+        report[f"by_{name}"] = {
+            label: summarise(indices)
+            for label, indices in sorted(by_label.items(), key=lambda kv: _sort_key(kv[0]))
+        }
+    return report
+
+
+def _label_text(label: object) -> str:
+    if isinstance(label, float) and label.is_integer():
+        return str(int(label))
+    return str(label)
+
+
+def _sort_key(label: str) -> tuple[int, float, str]:
+    try:
+        return (0, float(label), label)
+    except ValueError:
+        return (1, 0.0, label)
