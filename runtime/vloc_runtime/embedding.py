@@ -15,6 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vloc_runtime.model import OnnxModel, load_onnx
 from vloc_runtime.subcommands import CommandError
 
 DISTANCES = ("euclidean", "l2_euclidean", "cosine")
@@ -55,11 +56,10 @@ class EmbeddingContext:
 class SiameseEmbedder:
     """Image -> place embedding, split into preprocess / infer / postprocess for benchmarking."""
 
-    def __init__(self, model_path: str | Path, providers: list[str] | None = None):
-        from vloc_runtime.model import load_onnx
-
-        self.model_path = Path(model_path)
-        self.model = load_onnx(self.model_path, "siamese", providers)
+    def __init__(self, model: str | Path | OnnxModel, providers: list[str] | None = None):
+        """``model``: a path to the ONNX file, or an already loaded :class:`OnnxModel` (as vloc-bench passes)."""
+        self.model = model if isinstance(model, OnnxModel) else load_onnx(Path(model), "siamese", providers)
+        self.model_path = self.model.path
         metadata: dict[str, Any] = dict(self.model.metadata)
         for key in ("embedding_dim", "distance_threshold"):
             if key not in metadata:

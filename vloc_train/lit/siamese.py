@@ -19,6 +19,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from vloc_runtime.subcommands import CommandError
+
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.contrastive import contrastive_loss
 from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs, pr_curve, roc_curve
@@ -47,6 +49,7 @@ class SiameseModule(VlocModule):
     task = "siamese"
     monitor = "val/auc_roc"
     monitor_mode = "max"
+    runtime_pipeline = "vloc_runtime.embedding:SiameseEmbedder"
 
     def __init__(
         self,
@@ -170,6 +173,15 @@ class SiameseModule(VlocModule):
         scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
 
+    def tensorboard_samples(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The first pairs of a batch, side by side, titled by their label."""
+        samples = {}
+        for index in range(min(4, batch["label"].shape[0])):
+            pair = torch.cat([batch["image_a"][index], batch["image_b"][index]], dim=2).detach().float().cpu()
+            kind = "same" if batch["label"][index] > 0.5 else "different"
+            samples[f"pairs/{index}_{kind}"] = pair.clamp(0, 1)
+        return samples
+
     # ------------------------------------------------------------------ export
     def export_model(self) -> nn.Module:
         return fused_branch(self.network.branch)
@@ -183,13 +195,12 @@ class SiameseModule(VlocModule):
     def export_metadata(self) -> dict[str, str]:
         threshold = float(self.distance_threshold)
         if not math.isfinite(threshold):
-            raise ValueError("this checkpoint has no validation distance threshold; validate it before exporting")
+            raise CommandError("this checkpoint has no validation distance threshold; export a checkpoint saved after validation")
         return {
             "embedding_dim": str(self.hparams.embedding_dim),
             "distance": self.hparams.distance,
             "distance_threshold": repr(threshold),
             "input_size": json.dumps(list(self.input_size)),
-            "input_format": "RGB",
             "normalisation": json.dumps({"scale": 1.0 / 255.0, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
             "backbone": self.hparams.backbone,
             "threshold_criterion": self.hparams.threshold_criterion,

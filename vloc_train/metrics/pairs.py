@@ -96,7 +96,8 @@ def choose_threshold(labels: np.ndarray, distances: np.ndarray, criterion: str =
     """The distance threshold that maximises ``criterion`` on these pairs.
 
     The threshold sits halfway between the admitted distance and the next larger one, so
-    it does not sit exactly on a training-set value.
+    it does not sit exactly on a training-set value. Ties go to the tighter threshold:
+    a false loop closure corrupts a pose graph, a missed one only delays a correction.
     """
     if criterion not in THRESHOLD_CRITERIA:
         raise ValueError(f"unknown threshold criterion {criterion!r}; choose from {', '.join(THRESHOLD_CRITERIA)}")
