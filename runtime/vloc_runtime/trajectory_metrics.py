@@ -5,7 +5,8 @@ Keys follow DESIGN.md: positioning ``err_x_cm err_y_cm err_z_cm err_3d_cm`` and 
 
 - ATE: RMSE of the position differences after aligning the estimate to the reference
   (Umeyama 1991: least-squares rotation + translation, ``sim3`` adds a scale).
-- RPE over ``delta`` frames: E_i = (Q_i^-1 Q_{i+d})^-1 (P_i^-1 P_{i+d}) for the reference Q and
+- RPE over every overlapping frame pair (i, i + ``delta``) (TUM's evaluate_rpe; evo with
+  ``--all_pairs``): E_i = (Q_i^-1 Q_{i+d})^-1 (P_i^-1 P_{i+d}) for the reference Q and
   estimate P; ``rpe_trans_m`` is the RMSE of |trans(E_i)|, ``rpe_rot_deg`` the RMSE of its angle.
 - ``avg_drift_m``: the mean position error when only the FIRST poses are made to coincide
   (no global fit), i.e. how far a dead-reckoning estimate wanders on average.

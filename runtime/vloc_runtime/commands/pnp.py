@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> dict:
 
     estimates: list[PoseEstimate] = []
     started = time.perf_counter()
-    for index, path in enumerate(_progress(images, "pnp")):
+    for path in _progress(images, "pnp"):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise CommandError(f"{path}: not a readable image")
