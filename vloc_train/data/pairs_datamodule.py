@@ -183,7 +183,7 @@ class PairDataModule(L.LightningDataModule):
             size=self.hparams.generate_size,
         )
 
-    def _validate(self) -> None:
+    def _validate(self) -> bool:
         try:
             from vloc_train.data.validate import validate
         except ImportError:  # the validator is optional at import time only
@@ -220,15 +220,15 @@ class PairDataModule(L.LightningDataModule):
                 self.data_dir,
                 "dataset folder not found (set data.data_dir, or data.generate_if_missing=true)",
             )
-        if self.hparams.validate:
-            self._validate()
+        validated = self._validate() if self.hparams.validate else False
         train = self._read(self.hparams.train_csv, required=True)
         val = self._read(self.hparams.val_csv, required=False)
         if val is None:
             train, val = split_records(train, self.hparams.val_fraction, self.hparams.split_seed)
         test = self._read(self.hparams.test_csv, required=False)
         self.records = {"train": train, "val": val, "test": test or []}
-        self._check_images()
+        if self.hparams.cache_images or not validated:  # the validator has already decoded every image
+            self._check_images()
 
     def _check_images(self) -> None:
         """Decode every image once, so a corrupt file fails here with its name, not inside a worker."""

@@ -1,0 +1,26 @@
+# Place-recognition pairs (DESIGN.md layout): DIR/train.csv, val.csv (else an 80/20 split), test.csv.
+# The synthetic world's "pairs" preset is rendered into data_dir when it is missing.
+_target_: vloc_train.data.pairs_datamodule.PairDataModule
+data_dir: ${paths.data_dir}/pairs_small
+train_csv: train.csv
+val_csv: val.csv
+test_csv: test.csv
+image_size: 224
+# The paper: 11 pairs per batch.
+batch_size: 11
+eval_batch_size: 64
+num_workers: 0
+# The paper's augmentation: random crop + Gaussian blur (motion-blur stand-in).
+augment: true
+crop_scale: [0.7, 1.0]
+blur_probability: 0.5
+blur_sigma: [0.1, 1.5]
+val_fraction: 0.2
+split_seed: 0
+generate_if_missing: true
+preset: pairs
+generate_seed: 0
+generate_size: small
+cache_images: false
+validate: true
+max_pairs: null

@@ -1,0 +1,22 @@
+# Siamese ResNet-50 (seed 000's 98 MB baseline), torchvision, weights=None.
+# Head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, embedding_dim) -> Sigmoid; contrastive loss.
+_target_: vloc_train.lit.siamese.SiameseModule
+backbone: resnet50
+embedding_dim: 1000
+# euclidean (the paper) | l2_euclidean | cosine
+distance: euclidean
+margin: 1.0
+# SGD as in the paper (lr 0.1); momentum and the cosine schedule are this project's choices.
+lr: 0.1
+momentum: 0.9
+weight_decay: 0.0
+nesterov: false
+scheduler: cosine
+warmup_epochs: 0
+min_lr_ratio: 0.01
+# Must match the datamodule's image size.
+input_size: ${oc.select:data.image_size,224}
+mean: null
+std: null
+# The validation threshold maximises: accuracy | f1 | youden
+threshold_criterion: accuracy
