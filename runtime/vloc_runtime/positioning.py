@@ -141,12 +141,14 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
 
 
 def refine_marker_quad(
-    grey: np.ndarray, box_xyxy: Sequence[float], margin: float = 0.15
+    grey: np.ndarray, box_xyxy: Sequence[float], margin: float = 0.15, camera: CameraModel | None = None
 ) -> np.ndarray | None:
     """The 4 image corners of the dark marker square inside ``box_xyxy`` (clockwise on screen), or None.
 
     The order starts at an arbitrary corner: which physical corner is first is decided
-    by the caller from the pose geometry.
+    by the caller from the pose geometry. With ``camera``, the sides are fitted as straight
+    lines in undistorted pixels (lens distortion bends them in the image) and the corners
+    are mapped back into the distorted image.
     """
     height, width = grey.shape[:2]
     x0, y0, x1, y1 = (float(v) for v in box_xyxy)
@@ -175,9 +177,17 @@ def refine_marker_quad(
             break
     if quad is None:
         return None
-    quad = _fit_sides(contour.reshape(-1, 2).astype(np.float64), quad)
+    offset = np.array([left, top], dtype=np.float64)
+    contour_points = contour.reshape(-1, 2).astype(np.float64)
+    distorted = camera is not None and bool(np.any(np.asarray(camera.distortion_coefficients) != 0))
+    if distorted:
+        contour_points = _undistort_pixels(contour_points + offset, camera) - offset
+        quad = _undistort_pixels(quad + offset, camera) - offset
+    quad = _fit_sides(contour_points, quad)
     if quad is None:
         return None
+    if distorted:
+        quad = _distort_pixels(quad + offset, camera) - offset
     if _signed_area(quad) < 0:
         quad = quad[::-1].copy()
     side = min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
@@ -193,6 +203,26 @@ def refine_marker_quad(
     moved = np.linalg.norm(refined - quad, axis=1)
     quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
     return quad + np.array([left, top], dtype=np.float64)
+
+
+def _undistort_pixels(points: np.ndarray, camera: CameraModel) -> np.ndarray:
+    """Distorted pixel coordinates -> ideal pinhole pixel coordinates of the same camera matrix."""
+    matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
+    undistorted = cv2.undistortPoints(
+        points.reshape(-1, 1, 2), matrix, camera.distortion_coefficients, None, None, matrix,
+        (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 20, 1e-6),
+    )  # fmt: skip
+    return undistorted.reshape(-1, 2)
+
+
+def _distort_pixels(points: np.ndarray, camera: CameraModel) -> np.ndarray:
+    matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
+    normalised = np.column_stack(
+        [(points[:, 0] - matrix[0, 2]) / matrix[0, 0], (points[:, 1] - matrix[1, 2]) / matrix[1, 1]]
+    )
+    rays = np.column_stack([normalised, np.ones(len(points))])
+    projected, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), matrix, camera.distortion_coefficients)
+    return projected.reshape(-1, 2)
 
 
 def _fit_sides(contour: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
@@ -278,7 +308,7 @@ class MarkerPositioner:
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
             return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
         if self.keypoints == "refined" and grey is not None:
-            quad = refine_marker_quad(grey, box)
+            quad = refine_marker_quad(grey, box, camera=self.camera)
             if quad is not None:
                 return _MarkerPoints(marker, diagonal_intersection(quad), quad, False)
         return _MarkerPoints(marker, box_centre, None, False)

@@ -164,10 +164,12 @@ def read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
     return groups
 
 
-def _make_detector(model: Path, score_threshold: float | None):
-    from vloc_runtime.detection import Detector  # owned by the detection pipeline
+def make_detector(model: Path, score_threshold: float | None = None):
+    """The runtime's marker detector over an exported ``detect`` ONNX file (metadata checked on load)."""
+    from vloc_runtime.detection import Detector
+    from vloc_runtime.model import load_onnx
 
-    return Detector(model) if score_threshold is None else Detector(model, score_threshold=score_threshold)
+    return Detector(load_onnx(model, "detect"), conf_threshold=score_threshold)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -198,7 +200,7 @@ def run(args: argparse.Namespace) -> dict:
         ransac_threshold_px=args.ransac_threshold,
     )
     pipeline = (
-        PositioningPipeline(_make_detector(args.model, args.score_threshold), positioner)
+        PositioningPipeline(make_detector(args.model, args.score_threshold), positioner)
         if args.oracle_labels is None
         else None
     )
