@@ -73,13 +73,16 @@ def read_metadata(path: str | os.PathLike) -> dict[str, str]:
     return dict(_open_session(Path(path)).get_modelmeta().custom_metadata_map)
 
 
-def _open_session(path: Path, providers: list[str] | None = None) -> Any:
+def _open_session(path: Path, providers: list[str] | None = None, threads: int | None = None) -> Any:
     import onnxruntime as ort
 
     if not path.is_file():
         raise CommandError(f"{path}: ONNX file not found")
     options = ort.SessionOptions()
     options.log_severity_level = 3  # onnxruntime's warnings are not the user's problem
+    if threads is not None:
+        options.intra_op_num_threads = int(threads)
+        options.inter_op_num_threads = 1
     try:
         return ort.InferenceSession(str(path), sess_options=options, providers=providers or ["CPUExecutionProvider"])
     except Exception as error:  # onnxruntime raises its own Fail/InvalidGraph types
@@ -87,14 +90,18 @@ def _open_session(path: Path, providers: list[str] | None = None) -> Any:
         raise CommandError(f"{path}: not a readable ONNX model ({first_line})") from error
 
 
-def load_onnx(path: str | os.PathLike, expected_task: str | None, providers: list[str] | None = None) -> OnnxModel:
+def load_onnx(
+    path: str | os.PathLike, expected_task: str | None, providers: list[str] | None = None, threads: int | None = None
+) -> OnnxModel:
     """Open ``path`` for a pipeline serving ``expected_task`` (None: any vloc task).
+
+    ``threads`` caps onnxruntime's intra-op threads (None: its default, all cores).
 
     Raises CommandError when the file is missing, unreadable, carries no vloc metadata,
     belongs to another task, or has a format version this runtime does not know.
     """
     path = Path(path)
-    session = _open_session(path, providers)
+    session = _open_session(path, providers, threads)
     raw = dict(session.get_modelmeta().custom_metadata_map)
     missing = [key for key in REQUIRED_KEYS if key not in raw]
     if TASK_KEY not in raw:

@@ -32,10 +32,6 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     started = time.perf_counter()
     spine.log_lightning_to_file()
     L.seed_everything(cfg.seed, workers=True)
-    if cfg.get("generate_data"):
-        from vloc_train.run.quickstart import ensure_dataset
-
-        ensure_dataset(**OmegaConf.to_container(cfg.generate_data, resolve=True))  # type: ignore[arg-type]
     if cfg.get("ckpt_path"):
         check_checkpoint_task(read_checkpoint(cfg.ckpt_path), cfg.task.name, cfg.ckpt_path)
     datamodule = spine.build_datamodule(cfg)

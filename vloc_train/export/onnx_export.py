@@ -38,22 +38,24 @@ class ExportResult:
     max_abs_diff: float | None = None
 
 
-def _export_network(module: VlocModule) -> tuple[nn.Module, torch.Tensor]:
+def _export_network(module: VlocModule, image_size: tuple[int, int] | None = None) -> tuple[nn.Module, torch.Tensor]:
+    """The fused eval network and a batch-1 example input (at ``image_size`` (h, w) if given)."""
     # A deep copy keeps fusing and eval() from touching the module that is still training/testing.
     exported = copy.deepcopy(module).cpu()
     network = exported.export_model().cpu().eval()
     example = exported.export_example_input(1).cpu()
+    if image_size is not None:
+        example = torch.rand((1, example.shape[1], int(image_size[0]), int(image_size[1])), dtype=example.dtype)
     return network, example
 
 
 def build_metadata(module: VlocModule, example: torch.Tensor, exported_from: dict[str, str]) -> dict[str, str]:
-    metadata: dict[str, str] = {
-        "input_size": json.dumps([int(example.shape[-2]), int(example.shape[-1])]),
-        "input_format": json.dumps(DEFAULT_INPUT_FORMAT),
-    }
+    metadata: dict[str, str] = {"input_format": json.dumps(DEFAULT_INPUT_FORMAT)}
     for key, value in module.export_metadata().items():
         metadata[key] = value if isinstance(value, str) else json.dumps(value)
-    # The contract keys come last so no module can override them by accident.
+    # The contract keys come last so no module can override them by accident; input_size is
+    # the size the graph was traced at, which is what the runtime must resize to.
+    metadata["input_size"] = json.dumps([int(example.shape[-2]), int(example.shape[-1])])
     metadata["vloc_task"] = module.task
     metadata["vloc_format_version"] = str(FORMAT_VERSION)
     metadata["exported_from"] = json.dumps(exported_from, sort_keys=True)
@@ -81,13 +83,20 @@ def _to_onnx_bytes(network: nn.Module, example: torch.Tensor, output_names: list
     return buffer.getvalue()
 
 
-def export_onnx(module: VlocModule, out: str | Path, opset: int = MIN_OPSET, exported_from: dict[str, str] | None = None) -> ExportResult:
-    """Write ``module``'s network to ``out`` atomically; returns the path and the metadata written."""
+def export_onnx(
+    module: VlocModule, out: str | Path, opset: int = MIN_OPSET, exported_from: dict[str, str] | None = None,
+    image_size: tuple[int, int] | None = None,
+) -> ExportResult:
+    """Write ``module``'s network to ``out`` atomically; returns the path and the metadata written.
+
+    ``image_size`` (h, w) exports at another input size than the module's own (fully
+    convolutional networks; vloc-bench uses it for its ``bench.imgsz`` sweep).
+    """
     if opset < MIN_OPSET:
         raise CommandError(f"export.opset must be >= {MIN_OPSET}, got {opset}")
     if not module.task:
         raise CommandError(f"{type(module).__name__} sets no task; it cannot be exported")
-    network, example = _export_network(module)
+    network, example = _export_network(module, image_size)
     output_names = module.export_output_names()
     model_proto = onnx.load_from_string(_to_onnx_bytes(network, example, output_names, opset))
     metadata = build_metadata(module, example, exported_from or {})
@@ -107,8 +116,8 @@ def verify_onnx(
     module: VlocModule, path: str | Path, batches: int = 3, batch_size: int = 2, seed: int = 0
 ) -> float:
     """Max |torch - onnxruntime| over all outputs on fresh random inputs (batch != export batch)."""
-    network, example = _export_network(module)
     onnx_model = load_onnx(path, module.task)
+    network, example = _export_network(module, onnx_model.input_size)
     generator = torch.Generator().manual_seed(seed)
     worst = 0.0
     for _ in range(batches):

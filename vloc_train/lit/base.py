@@ -63,6 +63,10 @@ class VlocModule(L.LightningModule):
         """Task-specific ONNX metadata_props (DESIGN.md); the exporter adds task, version and provenance."""
         return {}
 
+    def prepare_untrained_export(self) -> None:
+        """Make an untrained module exportable (vloc-bench), e.g. a placeholder for a threshold
+        that validation normally chooses. Trained checkpoints never go through this."""
+
     def save_plots(self, stage: str, directory: Path) -> list[Path]:
         """Write the stage's plots (ROC, PR, confusion matrix...) as PNG; returns the paths."""
         return []

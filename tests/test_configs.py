@@ -1,0 +1,136 @@
+"""Every file in configs/ composes, resolves and instantiates, none skipped.
+
+Discovered from the tree, so configs other engineers add are covered without editing this
+file. Each group option is composed into train.yaml (or its own primary config) and every
+``_target_`` it defines is built. GPU trainer presets are instantiated with the accelerator
+switched to CPU when no GPU is present (everything else in them is still checked).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import hydra
+import lightning as L
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from vloc_train.lit.base import VlocModule
+from vloc_train.run.spine import CONFIG_DIR, instantiate_group
+
+PRIMARY = ("train", "eval", "export", "bench")
+REPO = CONFIG_DIR.parent
+
+
+def _options() -> list[tuple[str, str]]:
+    found = []
+    for path in sorted(CONFIG_DIR.rglob("*.yaml")):
+        relative = path.relative_to(CONFIG_DIR)
+        if len(relative.parts) == 1:
+            assert relative.stem in PRIMARY, f"unexpected top-level config {relative}; add it to PRIMARY and a test"
+            continue
+        group = relative.parts[0]
+        option = "/".join((*relative.parts[1:-1], relative.stem))
+        # hydra/launcher/x.yaml style nesting: the group is the folder path.
+        if group == "hydra" and len(relative.parts) > 2:
+            group, option = "/".join(relative.parts[:-1]), relative.stem
+        found.append((group, option))
+    return found
+
+
+OPTIONS = _options()
+
+
+def _compose(config_name: str, overrides: list[str], tmp_path: Path) -> DictConfig:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
+        cfg = compose(
+            config_name,
+            overrides=[*overrides, f"paths.root_dir={REPO}", f"paths.output_dir={tmp_path}"],
+            return_hydra_config=True,
+        )
+    HydraConfig.instance().set_config(cfg)
+    # Everything outside hydra.* resolves (hydra.* needs a running job and is Hydra's business).
+    OmegaConf.to_container(OmegaConf.masked_copy(cfg, [key for key in cfg if key != "hydra"]), resolve=True, throw_on_missing=False)
+    return cfg
+
+
+def _instantiate_trainer(cfg: DictConfig) -> L.Trainer:
+    trainer_cfg = cfg.trainer.copy()
+    if trainer_cfg.get("accelerator") == "gpu" and not torch.cuda.is_available():
+        trainer_cfg.accelerator, trainer_cfg.devices, trainer_cfg.precision = "cpu", 1, "32-true"
+        if "strategy" in trainer_cfg:
+            trainer_cfg.strategy = "auto"
+        trainer_cfg.sync_batchnorm = False
+    trainer = hydra.utils.instantiate(trainer_cfg, logger=False, enable_progress_bar=False, enable_model_summary=False)
+    assert isinstance(trainer, L.Trainer)
+    return trainer
+
+
+def _instantiate_run(cfg: DictConfig) -> None:
+    if cfg.get("model") is not None:
+        module = hydra.utils.instantiate(cfg.model, _convert_="all")
+        assert isinstance(module, VlocModule), f"{cfg.model._target_} is not a VlocModule"
+        if cfg.get("task") is not None:
+            assert module.task == cfg.task.name, f"model task {module.task!r} != task {cfg.task.name!r}"
+            assert module.monitor == cfg.task.monitor, f"module monitors {module.monitor}, task config {cfg.task.monitor}"
+    if cfg.get("data") is not None:
+        assert isinstance(hydra.utils.instantiate(cfg.data, _convert_="all"), L.LightningDataModule)
+    for callback in instantiate_group(cfg.get("callbacks")):
+        assert isinstance(callback, L.Callback)
+    for logger in instantiate_group(cfg.get("logger")):
+        assert hasattr(logger, "log_metrics")
+    if cfg.get("trainer") is not None:
+        _instantiate_trainer(cfg)
+
+
+def test_every_config_file_is_covered() -> None:
+    groups = {group for group, _ in OPTIONS}
+    for required in ("task", "trainer", "logger", "callbacks", "paths", "hydra", "debug", "experiment"):
+        assert required in groups, f"configs/{required}/ is missing"
+    assert {"cpu", "gpu", "ddp", "ddp_cpu"} <= {option for group, option in OPTIONS if group == "trainer"}
+    assert {"fdr", "overfit", "limit"} <= {option for group, option in OPTIONS if group == "debug"}
+
+
+@pytest.mark.parametrize("config_name", PRIMARY)
+def test_primary_config_composes(config_name: str, tmp_path: Path) -> None:
+    overrides = ["ckpt_path=unused.ckpt"] if config_name in ("eval", "export") else []
+    cfg = _compose(config_name, overrides, tmp_path)
+    assert cfg.hydra.run.dir
+    _instantiate_run(cfg)
+
+
+@pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}/{o}" for g, o in OPTIONS])
+def test_group_option_instantiates(group: str, option: str, tmp_path: Path) -> None:
+    primary = "train"
+    overrides = [f"{group}={option}"]
+    if group == "model" and not (CONFIG_DIR / "bench.yaml").exists():
+        primary = "train"
+    if group == "hydra":
+        overrides = [f"hydra={option}"]
+    elif group.startswith("hydra/"):
+        overrides = [f"{group}={option}"]
+    cfg = _compose(primary, overrides, tmp_path)
+    if group == "model":
+        # A model alone: build it against its own task (the experiment usually sets that).
+        module = hydra.utils.instantiate(cfg.model, _convert_="all")
+        assert isinstance(module, VlocModule) and module.task in ("siamese", "detect", "segment")
+        task_cfg = OmegaConf.load(CONFIG_DIR / "task" / f"{module.task}.yaml")
+        assert module.monitor == task_cfg.monitor, f"{option}: monitors {module.monitor}, task {module.task} config says {task_cfg.monitor}"
+        return
+    if group == "hparams_search":
+        sweeper = cfg.hydra.sweeper
+        assert "optuna" in sweeper._target_.lower() or "sweeper" in sweeper._target_.lower()
+        assert sweeper.get("params"), f"hparams_search/{option} defines no search space"
+        for key in sweeper.params:
+            assert OmegaConf.select(cfg, key) is not None, f"hparams_search/{option} searches {key}, which the config lacks"
+        return
+    if group.startswith("hydra"):
+        assert cfg.hydra.launcher._target_
+        hydra.utils.get_class(cfg.hydra.launcher._target_)
+        return
+    _instantiate_run(cfg)

@@ -1,0 +1,79 @@
+"""``vloc-eval ckpt_path=P [data=NAME] [k=v ...]``: evaluate a checkpoint; metrics.json and plots/.
+
+The module (class, hyperparameters, weights) comes from the checkpoint; the data too,
+unless ``data=...`` names another dataset config (e.g. a real set for a synthetic-trained
+model). Validation runs before test so thresholds chosen on validation apply to test.
+Refuses a checkpoint of another task than ``task=...`` with one line and exit code 2.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import hydra
+import lightning as L
+from lightning.pytorch.callbacks import RichProgressBar
+from omegaconf import DictConfig, OmegaConf
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.lit.base import check_checkpoint_task, load_module_from_checkpoint, read_checkpoint
+from vloc_train.run import errors, provenance, results, spine
+
+log = logging.getLogger("vloc_train.eval")
+CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "debug", "hydra")
+
+
+def evaluate(cfg: DictConfig) -> dict[str, Any]:
+    spine.log_lightning_to_file()
+    L.seed_everything(cfg.seed, workers=True)
+    ckpt_path = Path(cfg.ckpt_path)
+    checkpoint = read_checkpoint(ckpt_path)
+    if cfg.get("task") is not None:
+        check_checkpoint_task(checkpoint, cfg.task.name, ckpt_path)
+    module = spine.build_module(cfg) if cfg.get("model") is not None else load_module_from_checkpoint(ckpt_path)
+    stored = module.vloc_config or checkpoint.get("vloc_config") or {}
+    if cfg.get("data") is not None:
+        datamodule = spine.build_datamodule(cfg)
+    elif stored.get("data"):
+        datamodule = hydra.utils.instantiate(OmegaConf.create(stored["data"]), _convert_="all")
+    else:
+        raise CommandError(f"{ckpt_path}: the checkpoint records no data config; pass data=NAME")
+    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[RichProgressBar()])
+    for stage in spine.as_list(cfg.stages):
+        if stage == "val":
+            trainer.validate(module, datamodule=datamodule, ckpt_path=str(ckpt_path))
+        elif stage == "test":
+            trainer.test(module, datamodule=datamodule, ckpt_path=str(ckpt_path))
+        else:
+            raise CommandError(f"stages: unknown stage {stage!r}; use val and/or test")
+    out = Path(cfg.out) if cfg.get("out") else Path(cfg.paths.output_dir)
+    metrics = results.flat_stage_metrics(module)
+    metrics.update(results.network_cost(module))
+    metrics.update(
+        seed=int(cfg.seed), git_sha=provenance.git_sha(), task=module.task, checkpoint=str(ckpt_path),
+        experiment=str(stored.get("experiment_name", "")), data=(cfg.data._target_ if cfg.get("data") is not None else "from checkpoint"),
+    )  # fmt: skip
+    if trainer.is_global_zero:
+        results.save_plots(module, out / "plots", tuple(spine.as_list(cfg.stages)))
+        results.write_metrics_json(out / "metrics.json", metrics)
+        print(f"metrics: {out / 'metrics.json'}  plots: {out / 'plots'}")
+    return metrics
+
+
+@hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="eval")
+def hydra_main(cfg: DictConfig) -> None:
+    with errors.user_errors("vloc-eval"):
+        evaluate(cfg)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = spine.hydra_argv(argv)
+    sys.argv = [sys.argv[0], *argv]
+    return errors.run_cli("vloc-eval", hydra_main, argv, spine.CONFIG_DIR, CHOICE_GROUPS)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
