@@ -1,0 +1,108 @@
+"""Appearance conditions: time of day, exposure and the camera's degradations.
+
+A :class:`Condition` is drawn from a seeded generator and recorded beside each image
+(``meta/*.csv`` or the pairs CSV), so any image can be re-created or filtered by
+condition. Applying one is pure numpy/OpenCV and deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import cv2
+import numpy as np
+
+# Named times of day: (brightness gain, gamma, colour temperature in kelvin).
+TIMES_OF_DAY: dict[str, tuple[float, float, float]] = {
+    "noon": (1.05, 1.0, 6000.0),
+    "morning": (0.95, 1.05, 5000.0),
+    "overcast": (0.85, 1.15, 7000.0),
+    "evening": (0.8, 1.2, 3800.0),
+    "dusk": (0.55, 1.35, 3300.0),
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    """Everything that changes an image's look but not its geometry."""
+
+    time_of_day: str = "noon"
+    brightness: float = 1.0
+    gamma: float = 1.0
+    temperature_k: float = 6000.0
+    motion_blur_px: float = 0.0
+    motion_blur_deg: float = 0.0
+    gaussian_blur_sigma: float = 0.0
+    noise_sigma: float = 0.0
+    jpeg_quality: int = 0  # 0 = no JPEG round trip
+    noise_seed: int = 0
+
+    def as_record(self) -> dict[str, str]:
+        """Flat, formatted fields for CSV files."""
+        out = {}
+        for key, value in asdict(self).items():
+            out[key] = f"{value:.4g}" if isinstance(value, float) else str(value)
+        return out
+
+    @staticmethod
+    def record_fields() -> list[str]:
+        return [f.name for f in fields(Condition)]
+
+
+def random_condition(rng: np.random.Generator, strength: float = 1.0, time_of_day: str | None = None) -> Condition:
+    """A seeded condition; ``strength`` (0..1) scales how far blur and noise can go."""
+    name = time_of_day or str(rng.choice(list(TIMES_OF_DAY)))
+    gain, gamma, kelvin = TIMES_OF_DAY[name]
+    blur_roll = rng.random()
+    return Condition(
+        time_of_day=name,
+        brightness=float(gain * rng.uniform(0.85, 1.15)),
+        gamma=float(gamma * rng.uniform(0.92, 1.08)),
+        temperature_k=float(kelvin * rng.uniform(0.93, 1.07)),
+        motion_blur_px=float(rng.uniform(2.0, 7.0) * strength) if blur_roll < 0.25 * strength else 0.0,
+        motion_blur_deg=float(rng.uniform(0, 180)),
+        gaussian_blur_sigma=float(rng.uniform(0.5, 1.6) * strength) if 0.25 <= blur_roll < 0.25 + 0.3 * strength else 0.0,
+        noise_sigma=float(rng.uniform(1.0, 7.0) * strength),
+        jpeg_quality=int(rng.integers(35, 90)) if rng.random() < 0.4 * strength else 0,
+        noise_seed=int(rng.integers(0, 2**31 - 1)),
+    )
+
+
+def temperature_gains(kelvin: float) -> np.ndarray:
+    """BGR channel gains of a white-balance shift relative to 6000 K (warm < 6000 < cool)."""
+    shift = np.clip((kelvin - 6000.0) / 3000.0, -1.0, 1.0)
+    return np.array([1.0 + 0.22 * shift, 1.0 + 0.02 * shift, 1.0 - 0.22 * shift], np.float32)
+
+
+def apply_condition(image_bgr: np.ndarray, condition: Condition) -> np.ndarray:
+    """The image as the camera would have taken it under ``condition`` (uint8 BGR in and out)."""
+    image = image_bgr.astype(np.float32) / 255.0
+    image = image * temperature_gains(condition.temperature_k) * condition.brightness
+    image = np.power(np.clip(image, 0.0, 1.0), condition.gamma)
+    image = image * 255.0
+    if condition.motion_blur_px >= 1.0:
+        image = cv2.filter2D(image, -1, motion_kernel(condition.motion_blur_px, condition.motion_blur_deg),
+                             borderType=cv2.BORDER_REFLECT_101)
+    if condition.gaussian_blur_sigma > 0:
+        image = cv2.GaussianBlur(image, (0, 0), condition.gaussian_blur_sigma, borderType=cv2.BORDER_REFLECT_101)
+    if condition.noise_sigma > 0:
+        noise = np.random.default_rng(condition.noise_seed).standard_normal(image.shape, dtype=np.float32)
+        image = image + noise * condition.noise_sigma
+    out = np.clip(image + 0.5, 0, 255).astype(np.uint8)
+    if condition.jpeg_quality > 0:
+        ok, encoded = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(condition.jpeg_quality)])
+        if ok:
+            out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
+    return out
+
+
+def motion_kernel(length_px: float, angle_deg: float) -> np.ndarray:
+    """A normalised line kernel: the smear of a camera moving ``length_px`` during the exposure."""
+    size = int(np.ceil(length_px)) | 1
+    kernel = np.zeros((size, size), np.float32)
+    centre = (size - 1) / 2.0
+    direction = np.array([np.cos(np.radians(angle_deg)), np.sin(np.radians(angle_deg))])
+    for t in np.linspace(-length_px / 2.0, length_px / 2.0, max(2, int(length_px * 4))):
+        x, y = centre + t * direction
+        kernel[int(round(np.clip(y, 0, size - 1))), int(round(np.clip(x, 0, size - 1)))] += 1.0
+    return kernel / kernel.sum()

@@ -1,0 +1,63 @@
+"""``vloc-data generate PRESET --out DIR [--seed N] [--size small|paper]``."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+
+from vloc_train.data.synth.generate import PRESETS, SIZES
+from vloc_train.data.synth.generate import Progress as ProgressHook
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.description = (
+        "Render a dataset from the synthetic aerial world (80 m x 80 m town, exact geometry).\n\n"
+        + "\n".join(f"  {name:<13} {text}" for name, text in PRESETS.items())
+        + "\n\nThe same preset, seed and size always give byte-identical files. The folder is written\n"
+        "atomically (a hidden temp folder renamed at the end); re-running an identical request\n"
+        "returns at once. Layouts and conventions: docs/synthetic_world.md."
+    )
+    parser.epilog = ("examples:\n  vloc-data generate pairs --out datasets/pairs_small\n"
+                     "  vloc-data generate markers --size paper --seed 100 --out datasets/uavld_synth")
+    parser.add_argument("preset", choices=list(PRESETS), help="which dataset to make")
+    parser.add_argument("--out", required=True, help="output folder (created; must be empty or absent)")
+    parser.add_argument("--seed", type=int, default=0, help="world and sampling seed (default 0)")
+    parser.add_argument("--size", choices=SIZES, default="small",
+                        help="small: quick sets for tests and the quickstart; paper: the papers' dataset sizes")
+    parser.add_argument("--overwrite", action="store_true", help="replace whatever is in --out")
+
+
+class _RichHook(ProgressHook):
+    def __init__(self, bar: Progress):
+        self.bar = bar
+        self.task = None
+
+    def start(self, total: int, description: str) -> None:
+        self.task = self.bar.add_task(description, total=total)
+
+    def advance(self, steps: int = 1) -> None:
+        if self.task is not None:
+            self.bar.advance(self.task, steps)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vloc_train.data.synth.generate import generate
+
+    started = time.perf_counter()
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, transient=False) as bar:
+        out = generate(args.preset, args.out, seed=args.seed, size=args.size, overwrite=args.overwrite,
+                       progress=_RichHook(bar))
+    print(f"{args.preset} ({args.size}, seed {args.seed}) -> {out}  [{time.perf_counter() - started:.1f} s]")
+    return 0

@@ -1,0 +1,66 @@
+"""Pieces every preset shares: the world, camera files, split assignment, per-image metadata."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from vloc_runtime.formats import CameraModel, write_camera_yaml
+
+from vloc_train.data.synth.camera import DEFAULT_DISTORTION
+from vloc_train.data.synth.conditions import Condition
+from vloc_train.data.synth.generate import generator_stamp
+from vloc_train.data.synth.world import World, WorldConfig, build_world
+
+
+def preset_world(seed: int) -> World:
+    return build_world(WorldConfig(seed=int(seed)))
+
+
+def world_record(world: World) -> dict[str, object]:
+    cfg = world.config
+    return {"seed": cfg.seed, "extent_m": cfg.extent_m, "resolution_m": cfg.resolution_m,
+            "frame": "x east, y north, z up, metres; ground plane z = 0; world covers [0, extent_m]^2"}
+
+
+def camera_record(camera: CameraModel) -> dict[str, object]:
+    return {"width": camera.image_width, "height": camera.image_height, "fx": camera.fx, "fy": camera.fy,
+            "cx": camera.cx, "cy": camera.cy,
+            "distortion_k1_k2_p1_p2_k3": [float(v) for v in np.asarray(camera.distortion_coefficients).reshape(-1)],
+            "file": "camera.yaml"}
+
+
+def header(preset: str, seed: int, size: str) -> dict[str, object]:
+    return {"generator": generator_stamp(preset, seed, size)}
+
+
+def write_camera(out: Path, camera: CameraModel) -> None:
+    write_camera_yaml(out / "camera.yaml", camera)
+
+
+def split_assignment(rng: np.random.Generator, count: int, fractions: tuple[float, float, float] = (0.7, 0.1, 0.2)
+                     ) -> list[str]:
+    """A seeded 7:1:2 (by default) train/val/test label per item, exact counts."""
+    n_val = int(round(count * fractions[1]))
+    n_test = int(round(count * fractions[2]))
+    n_train = count - n_val - n_test
+    labels = ["train"] * n_train + ["val"] * n_val + ["test"] * n_test
+    order = rng.permutation(count)
+    return [labels[int(i)] for i in order]
+
+
+def pose_record(pose: np.ndarray) -> dict[str, str]:
+    """Gimbal angles recovered from a pose (for the meta CSV; the TUM file is the exact record)."""
+    forward = pose[:3, 2]
+    tilt = math.degrees(math.asin(float(np.clip(-forward[2], -1.0, 1.0))))
+    up_in_image = -pose[:3, 1]
+    heading = forward[:2] if abs(forward[2]) < 0.999 else up_in_image[:2]
+    yaw = math.degrees(math.atan2(heading[1], heading[0])) % 360.0
+    return {"x": f"{pose[0, 3]:.4f}", "y": f"{pose[1, 3]:.4f}", "altitude_m": f"{pose[2, 3]:.4f}",
+            "yaw_deg": f"{yaw:.3f}", "tilt_deg": f"{tilt:.3f}"}
+
+
+META_POSE_FIELDS = ["x", "y", "altitude_m", "yaw_deg", "tilt_deg"]
+META_CONDITION_FIELDS = Condition.record_fields()
+DISTORTION = DEFAULT_DISTORTION

@@ -1,0 +1,271 @@
+"""Rendering the world from any 6-DoF camera pose, exactly.
+
+Every pixel centre's ray (distortion undone once per camera, see ``camera.pixel_rays``)
+is intersected with the ground plane z = 0. Colour comes from the orthophoto pyramid
+(trilinear, so oblique views do not alias), the class from the class map (nearest). The
+markers and the dynamic objects of the visit are then drawn analytically from the same
+ground coordinates, so each lands exactly where ``cv2.projectPoints`` puts it. Depth is
+the distance along the optical axis (camera z) to the ground point, 0 where the ray
+misses the ground (class ``sky``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from vloc_runtime.formats import CameraModel
+from vloc_runtime.geometry import camera_to_world_to_rvec_tvec
+
+from vloc_train.data.synth import classes as C
+from vloc_train.data.synth.camera import pixel_rays
+from vloc_train.data.synth.markers import SHEET_CELLS, marker_sheet
+from vloc_train.data.synth.world import World, WorldObject, sheet_geometry
+
+_SUBSAMPLES = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
+
+
+@dataclass
+class Render:
+    """One rendered view. ``image`` is BGR uint8; ``depth`` metres (float32, 0 = invalid)."""
+
+    image: np.ndarray
+    classes: np.ndarray
+    depth: np.ndarray
+    ground_x: np.ndarray
+    ground_y: np.ndarray
+    hit: np.ndarray
+    pose: np.ndarray
+    dynamic_objects: list[WorldObject]
+
+
+def project_points(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (N, 2) of world points through ``cv2.projectPoints``, and their camera-frame depth (N,)."""
+    points_world = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    rvec, tvec = camera_to_world_to_rvec_tvec(pose)
+    pixels, _ = cv2.projectPoints(points_world, rvec, tvec, camera.camera_matrix, camera.distortion_coefficients)
+    rotation_wc = pose[:3, :3].T
+    depth = (points_world - pose[:3, 3]) @ rotation_wc[2]
+    return pixels.reshape(-1, 2), depth
+
+
+def ground_intersection(camera: CameraModel, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel: ground x, y (metres), depth along the optical axis, and whether the ray hits z = 0."""
+    rays = pixel_rays(camera)
+    rotation = pose[:3, :3]
+    centre = pose[:3, 3]
+    if centre[2] <= 0:
+        raise ValueError(f"camera at height {centre[2]:.3f} m: it must be above the ground (z > 0)")
+    direction_z = rays @ rotation[2]
+    hit = direction_z < -1e-9
+    # Rays are (x, y, 1) in the camera frame, so the ray parameter is the optical-axis depth.
+    depth = np.where(hit, -centre[2] / np.where(hit, direction_z, -1.0), 0.0)
+    ground_x = centre[0] + depth * (rays @ rotation[0])
+    ground_y = centre[1] + depth * (rays @ rotation[1])
+    return ground_x, ground_y, depth, hit
+
+
+def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
+           dynamic_objects: list[WorldObject] | None = None) -> Render:
+    """Render ``world`` from the camera-to-world ``pose``; people and animals as they are on ``visit``."""
+    ground_x, ground_y, depth, hit = ground_intersection(camera, pose)
+    col, row = world.to_px(ground_x, ground_y)
+    map_x = col.astype(np.float32)
+    map_y = row.astype(np.float32)
+    classes = cv2.remap(world.class_map, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101)
+    image = _sample_orthophoto(world, camera, pose, map_x, map_y, depth, hit)
+    dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
+    view = view_bounds(ground_x, ground_y, hit)
+    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, hit, view)
+    for obj in dynamic:
+        if _near(view, obj.x, obj.y, max(obj.length_m, obj.width_m)):
+            _draw_dynamic(camera, pose, image, classes, ground_x, ground_y, hit, obj)
+    sky = ~hit
+    if sky.any():
+        classes[sky] = C.SKY
+        image[sky] = _sky_colour(camera, pose)[sky]
+    return Render(image, classes, depth.astype(np.float32), ground_x, ground_y, hit, pose.copy(), list(dynamic))
+
+
+def view_bounds(ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray) -> tuple[float, float, float, float] | None:
+    """Ground box (x0, y0, x1, y1) seen by the image, from a sparse grid plus the border, or None."""
+    rows = np.unique(np.r_[np.arange(0, hit.shape[0], 8), hit.shape[0] - 1])
+    cols = np.unique(np.r_[np.arange(0, hit.shape[1], 8), hit.shape[1] - 1])
+    sample_hit = hit[np.ix_(rows, cols)]
+    if not sample_hit.any():
+        return None
+    gx, gy = ground_x[np.ix_(rows, cols)][sample_hit], ground_y[np.ix_(rows, cols)][sample_hit]
+    spacing = 9.0 * max(float(np.abs(np.diff(ground_x[rows][:, cols], axis=1)).max(initial=0.0)),
+                        float(np.abs(np.diff(ground_y[rows][:, cols], axis=0)).max(initial=0.0)), 0.0)
+    return float(gx.min()) - spacing, float(gy.min()) - spacing, float(gx.max()) + spacing, float(gy.max()) + spacing
+
+
+def _near(view: tuple[float, float, float, float] | None, x: float, y: float, radius: float) -> bool:
+    if view is None:
+        return False
+    return view[0] - radius <= x <= view[2] + radius and view[1] - radius <= y <= view[3] + radius
+
+
+def _sample_orthophoto(world: World, camera: CameraModel, pose: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
+                       depth: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    rays = pixel_rays(camera)
+    # Ground size of a pixel (geometric mean of its two sides, t |d|^1.5 / (f sqrt|d_z|)) in orthophoto px picks
+    # the pyramid level per pixel, so oblique views neither alias nor blur the near field.
+    direction_z = np.abs(rays @ pose[:3, 2].astype(np.float32)) + 1e-6
+    squared = _squared_norms(camera)
+    footprint = depth.astype(np.float32) * squared ** 0.75 / (np.sqrt(direction_z) * min(camera.fx, camera.fy) * world.resolution_m)
+    top = len(world.pyramid) - 1.0
+    level = np.clip(np.log2(np.maximum(footprint, 1e-6), dtype=np.float32), 0.0, top)
+    if hit.any():
+        lowest, highest = int(math.floor(level[hit].min())), int(math.ceil(level[hit].max()))
+    else:
+        lowest = highest = 0
+    if highest - lowest == 0 or (level[hit].max() - level[hit].min()) < 0.25:
+        index = int(round(float(np.median(level[hit])))) if hit.any() else 0
+        return _remap_level(world, index, map_x, map_y)
+    result = np.zeros(map_x.shape + (3,), np.float32)
+    for index in range(lowest, highest + 1):
+        weight = np.maximum(0.0, 1.0 - np.abs(level - index))
+        if weight.max() <= 0:
+            continue
+        result += _remap_level(world, index, map_x, map_y).astype(np.float32) * weight[..., None]
+    return cv2.convertScaleAbs(result)
+
+
+def _squared_norms(camera: CameraModel) -> np.ndarray:
+    rays = pixel_rays(camera)
+    key = id(rays)
+    if _NORM_CACHE.get("key") != key:
+        _NORM_CACHE["key"] = key
+        _NORM_CACHE["value"] = np.einsum("hwc,hwc->hw", rays, rays).astype(np.float32)
+    return _NORM_CACHE["value"]
+
+
+_NORM_CACHE: dict = {}
+
+
+def _remap_level(world: World, index: int, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    if index == 0:
+        return cv2.remap(world.pyramid[0], map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+    scale = 2.0 ** index
+    # Level k pixel centres sit at (p + 0.5) / 2^k - 0.5 in level-0 coordinates.
+    return cv2.remap(world.pyramid[index], (map_x + 0.5) / scale - 0.5, (map_y + 0.5) / scale - 0.5,
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
+
+
+def _bbox_of(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, pad: int = 2) -> tuple[int, int, int, int] | None:
+    """Clipped pixel box around projected world points, or None if off-image or behind the camera."""
+    pixels, depth = project_points(camera, pose, points_world)
+    if np.any(depth <= 1e-3):
+        return None
+    u0, v0 = np.floor(pixels.min(axis=0)).astype(int) - pad
+    u1, v1 = np.ceil(pixels.max(axis=0)).astype(int) + pad + 1
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, camera.image_width), min(v1, camera.image_height)
+    if u1 <= u0 or v1 <= v0:
+        return None
+    return int(u0), int(v0), int(u1), int(v1)
+
+
+def _draw_markers(world: World, camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
+                  ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray,
+                  view: tuple[float, float, float, float] | None) -> None:
+    for marker in world.markers:
+        half, sheet_half = sheet_geometry(marker)
+        if not _near(view, marker.x, marker.y, sheet_half * 1.5):
+            continue
+        sheet = type(marker)(marker.id, marker.x, marker.y, marker.z, 2 * sheet_half, marker.yaw_deg)
+        box = _bbox_of(camera, pose, _densify(sheet.corners_world()))
+        if box is None:
+            continue
+        u0, v0, u1, v1 = box
+        gx, gy = ground_x[v0:v1, u0:u1], ground_y[v0:v1, u0:u1]
+        valid = hit[v0:v1, u0:u1]
+        lx, ly = _marker_local(marker, gx, gy)
+        inside_sheet = valid & (np.abs(lx) < sheet_half) & (np.abs(ly) < sheet_half)
+        if not inside_sheet.any():
+            continue
+        cells = marker_sheet(marker.id).astype(np.float32)
+        cell_m = 2 * sheet_half / SHEET_CELLS
+        # Ground steps per pixel, for a 2x2 supersample that keeps the printed edges smooth.
+        du_x, du_y = np.gradient(gx, axis=1) if gx.shape[1] > 1 else np.zeros_like(gx), \
+            np.gradient(gy, axis=1) if gy.shape[1] > 1 else np.zeros_like(gy)
+        dv_x, dv_y = np.gradient(gx, axis=0) if gx.shape[0] > 1 else np.zeros_like(gx), \
+            np.gradient(gy, axis=0) if gy.shape[0] > 1 else np.zeros_like(gy)
+        printed_sum = np.zeros(gx.shape, np.float32)
+        on_sheet = np.zeros(gx.shape, np.float32)
+        for su, sv in _SUBSAMPLES:
+            sx, sy = _marker_local(marker, gx + su * du_x + sv * dv_x, gy + su * du_y + sv * dv_y)
+            column = np.clip(np.floor((sx + sheet_half) / cell_m), 0, SHEET_CELLS - 1).astype(np.int32)
+            row_index = np.clip(np.floor((sheet_half - sy) / cell_m), 0, SHEET_CELLS - 1).astype(np.int32)
+            on = (np.abs(sx) < sheet_half) & (np.abs(sy) < sheet_half)
+            printed_sum += np.where(on, cells[row_index, column], 0.0)
+            on_sheet += on
+        crop = image[v0:v1, u0:u1]
+        background = crop.astype(np.float32)
+        printed = (printed_sum / np.maximum(on_sheet, 1.0) / 255.0)[..., None]
+        paper = np.array([232.0, 236.0, 238.0], np.float32) * printed + 18.0 * (1.0 - printed)
+        # Sub-samples that fell off the sheet keep the ground colour.
+        weight = (on_sheet / 4.0)[..., None]
+        blended = background * (1.0 - weight) + paper * weight
+        touched = valid & (on_sheet > 0)
+        crop[touched] = np.clip(blended[touched], 0, 255).astype(np.uint8)
+        class_crop = classes[v0:v1, u0:u1]
+        class_crop[valid & (np.abs(lx) <= half) & (np.abs(ly) <= half)] = C.MARKER
+        quiet = inside_sheet & ~((np.abs(lx) <= half) & (np.abs(ly) <= half))
+        class_crop[quiet] = C.PAVEMENT
+
+
+def _marker_local(marker, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World ground coordinates to the marker's own frame (its +x is east rotated by yaw)."""
+    yaw = math.radians(marker.yaw_deg)
+    dx, dy = x - marker.x, y - marker.y
+    return dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw)
+
+
+def _draw_dynamic(camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
+                  ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray, obj: WorldObject) -> None:
+    box = _bbox_of(camera, pose, obj.footprint(16))
+    if box is None:
+        return
+    u0, v0, u1, v1 = box
+    gx, gy = ground_x[v0:v1, u0:u1], ground_y[v0:v1, u0:u1]
+    inside = hit[v0:v1, u0:u1] & obj.contains(gx, gy)
+    if not inside.any():
+        return
+    lx, ly = obj.local(gx, gy)
+    u, v = lx / (obj.length_m / 2), ly / (obj.width_m / 2)
+    body = np.array(obj.colour, np.float32)
+    colour = np.broadcast_to(body, gx.shape + (3,)).copy()
+    radial = np.sqrt(u * u + v * v)
+    colour *= (1.05 - 0.35 * np.clip(radial, 0, 1) ** 2)[..., None]
+    if obj.class_id == C.PERSON:
+        head = (u * u + v * v) < 0.28
+        colour[head] = (40, 60, 90) if obj.index % 3 else (30, 30, 30)
+    else:
+        head = ((u - 0.78) ** 2 * 4 + v * v * 1.5) < 0.3
+        colour[head] = body * 0.7
+    image[v0:v1, u0:u1][inside] = np.clip(colour[inside], 0, 255).astype(np.uint8)
+    classes[v0:v1, u0:u1][inside] = obj.class_id
+
+
+def _sky_colour(camera: CameraModel, pose: np.ndarray) -> np.ndarray:
+    """A vertical gradient by ray elevation: pale at the horizon, deeper blue above."""
+    rays = pixel_rays(camera)
+    direction = rays @ pose[:3, :3].T
+    elevation = direction[..., 2] / np.linalg.norm(direction, axis=-1)
+    t = np.clip(elevation, 0, 1)[..., None].astype(np.float32)
+    horizon = np.array([235, 225, 210], np.float32)
+    zenith = np.array([200, 140, 80], np.float32)
+    return (horizon * (1 - t) + zenith * t).astype(np.uint8)
+
+
+def _densify(corners: np.ndarray, per_side: int = 8) -> np.ndarray:
+    """Points along a closed polygon's edges: distortion bends straight edges in the image."""
+    points = []
+    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
+        for t in np.linspace(0.0, 1.0, per_side, endpoint=False):
+            points.append(a + (b - a) * t)
+    return np.asarray(points)
