@@ -414,14 +414,17 @@ def parse_split_fractions(text: str | float | Sequence[float]) -> tuple[float, f
     return values[0], values[1], values[2]
 
 
-def assign_blocks(count: int, fractions: tuple[float, float, float], block: int, seed: int) -> list[str]:
+def assign_blocks(
+    count: int, fractions: tuple[float, float, float], block: int, seed: int, shuffle: bool = True
+) -> list[str]:
     """Split name per item, assigning contiguous blocks of ``block`` items to splits.
 
     Neighbouring frames of a sequence look alike, so splitting frame by frame would leak
-    near-duplicates between splits; blocks keep that to the block boundaries.
+    near-duplicates between splits; blocks keep that to the block boundaries. Without
+    ``shuffle`` the splits are consecutive stretches: train first, then val, then test.
     """
     blocks = max(1, math.ceil(count / block))
-    order = np.random.default_rng(seed).permutation(blocks)
+    order = np.random.default_rng(seed).permutation(blocks) if shuffle else np.arange(blocks)
     train_blocks = int(round(blocks * fractions[0]))
     val_blocks = int(round(blocks * fractions[1]))
     names = np.empty(blocks, dtype=object)
@@ -441,6 +444,7 @@ def nordland_to_pairs(
     seed: int = 0,
     max_places: int | None = None,
     copy_images: bool = False,
+    shuffle_blocks: bool = True,
 ) -> ConversionSummary:
     """Summer/winter pairs: one positive (same file name) and one negative per place.
 
@@ -450,7 +454,8 @@ def nordland_to_pairs(
     are just past the gap (within 2 x ``min_gap``). With ``split``, places are divided into
     splits by contiguous blocks and negatives stay inside their split, so no place
     appears in two CSVs. Images are referenced where they are (paths relative to the
-    CSVs) unless ``copy_images``.
+    CSVs) unless ``copy_images``. ``shuffle_blocks=False`` makes the splits consecutive
+    stretches of track (train first, test last).
     """
     source, out_dir = Path(source), Path(out_dir)
     summer_dir, winter_dir = source / "summer", source / "winter"
@@ -478,7 +483,11 @@ def nordland_to_pairs(
             _place_image(winter_dir / name, out_dir / "images" / "winter" / name, True)
         summer_dir, winter_dir = out_dir / "images" / "summer", out_dir / "images" / "winter"
     fractions = parse_split_fractions(split) if split is not None else None
-    assignment = assign_blocks(len(places), fractions, block, seed) if fractions else ["all"] * len(places)
+    assignment = (
+        assign_blocks(len(places), fractions, block, seed, shuffle_blocks)
+        if fractions
+        else ["all"] * len(places)
+    )
     rng = np.random.default_rng(seed)
     split_names = ["train", "val", "test"] if fractions else ["all"]
     written: dict[str, int] = {}
@@ -530,6 +539,7 @@ def nordland_to_pairs(
         "hard_fraction": hard_fraction,
         "split": [round(v, 6) for v in fractions] if fractions else None,
         "block": block,
+        "shuffle_blocks": shuffle_blocks,
         "seed": seed,
         "files": written,
     }

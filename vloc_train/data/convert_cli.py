@@ -73,6 +73,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     group.add_argument("--max-places", type=int, default=None, help="nordland: use only the first N places")
     group.add_argument(
+        "--sequential",
+        action="store_true",
+        help="nordland: consecutive splits along the track (train first, test last) instead of shuffled blocks",
+    )
+    group.add_argument(
         "--copy-images",
         action="store_true",
         help="nordland: copy images under DIR/images instead of referencing them",
@@ -120,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
         elif args.kind == "nordland":
             summary = convert.nordland_to_pairs(
                 _single(args), args.out, args.split, args.min_gap, args.hard_fraction, args.block or 100,
-                args.seed, args.max_places, args.copy_images,
+                args.seed, args.max_places, args.copy_images, not args.sequential,
             )  # fmt: skip
         elif args.kind == "camvid":
             summary = convert.camvid_to_segmentation(
