@@ -45,6 +45,22 @@ def _options() -> list[tuple[str, str]]:
 OPTIONS = _options()
 
 
+def _default_groups(config_name: str) -> set[str]:
+    """Groups the primary config's defaults list names (an override of others needs ``+``)."""
+    defaults = OmegaConf.load(CONFIG_DIR / f"{config_name}.yaml").get("defaults", [])
+    return {str(next(iter(entry))).removeprefix("override ").lstrip("/") for entry in defaults if isinstance(entry, dict | DictConfig)}
+
+
+def _instantiate_targets(node: object) -> int:
+    """Instantiate ``node`` if it has a _target_, else each direct child that has one; returns how many."""
+    if isinstance(node, DictConfig):
+        if "_target_" in node:
+            hydra.utils.instantiate(node, _convert_="all")
+            return 1
+        return sum(_instantiate_targets(child) for child in node.values() if isinstance(child, DictConfig) and "_target_" in child)
+    return 0
+
+
 def _compose(config_name: str, overrides: list[str], tmp_path: Path) -> DictConfig:
     GlobalHydra.instance().clear()
     with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
@@ -65,7 +81,8 @@ def _instantiate_trainer(cfg: DictConfig) -> L.Trainer:
         trainer_cfg.accelerator, trainer_cfg.devices, trainer_cfg.precision = "cpu", 1, "32-true"
         if "strategy" in trainer_cfg:
             trainer_cfg.strategy = "auto"
-        trainer_cfg.sync_batchnorm = False
+        if "sync_batchnorm" in trainer_cfg:
+            trainer_cfg.sync_batchnorm = False
     trainer = hydra.utils.instantiate(trainer_cfg, logger=False, enable_progress_bar=False, enable_model_summary=False)
     assert isinstance(trainer, L.Trainer)
     return trainer
@@ -107,9 +124,8 @@ def test_primary_config_composes(config_name: str, tmp_path: Path) -> None:
 @pytest.mark.parametrize(("group", "option"), OPTIONS, ids=[f"{g}/{o}" for g, o in OPTIONS])
 def test_group_option_instantiates(group: str, option: str, tmp_path: Path) -> None:
     primary = "train"
-    overrides = [f"{group}={option}"]
-    if group == "model" and not (CONFIG_DIR / "bench.yaml").exists():
-        primary = "train"
+    extra_group = group not in _default_groups(primary) and not group.startswith("hydra")
+    overrides = [f"+{group}={option}" if extra_group else f"{group}={option}"]
     if group == "hydra":
         overrides = [f"hydra={option}"]
     elif group.startswith("hydra/"):
@@ -132,5 +148,10 @@ def test_group_option_instantiates(group: str, option: str, tmp_path: Path) -> N
     if group.startswith("hydra"):
         assert cfg.hydra.launcher._target_
         hydra.utils.get_class(cfg.hydra.launcher._target_)
+        return
+    if extra_group:
+        # A group of its own (e.g. augment/): build what it defines.
+        if group in cfg:
+            _instantiate_targets(cfg[group])
         return
     _instantiate_run(cfg)
