@@ -1,0 +1,117 @@
+"""``markers``: a UAVLD-like landing-marker set (seed 002).
+
+13 marker classes (class = marker id) of 0.3 m to 1.5 m on the town plaza, seen from
+gimbal tilts of 90, 60 and 45 degrees at several altitudes, under random times of day,
+blur, noise and JPEG. Split 7:1:2. A marker one third or more hidden (by people or
+animals) or outside the frame is left unlabelled.
+
+Layout (YOLO): ``images/{split}/*.png``, ``labels/{split}/*.txt`` (YOLO pose: ``cls cx cy
+w h`` + ``x y v`` for the 4 corners, then the centre; normalised; an empty file = no
+marker), ``voc/{split}/*.xml``, ``dataset.yaml`` (path, train, val, test, names, nc,
+kpt_shape [5, 3]), ``camera.yaml``, ``markers.csv``, ``poses/{split}.txt`` (TUM
+camera-to-world, sorted file-name order, frame index as timestamp), ``meta/{split}.csv``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from vloc_runtime.formats import Trajectory, write_markers_csv, write_tum
+
+from vloc_train.data.synth.camera import camera_pose, default_camera
+from vloc_train.data.synth.conditions import apply_condition, random_condition
+from vloc_train.data.synth.generate import Progress
+from vloc_train.data.synth.io import write_csv, write_png, write_text, write_yaml
+from vloc_train.data.synth.labels import MIN_VISIBLE, format_voc, format_yolo_pose, marker_labels
+from vloc_train.data.synth.markers import marker_names
+from vloc_train.data.synth.presets._common import (
+    META_CONDITION_FIELDS,
+    META_POSE_FIELDS,
+    camera_record,
+    header,
+    pose_record,
+    preset_world,
+    split_assignment,
+    world_record,
+    write_camera,
+)
+from vloc_train.data.synth.render import render
+
+IMAGE_COUNT = {"small": 300, "paper": 1010}
+TILTS_DEG = (90.0, 60.0, 45.0)
+ALTITUDES_M = (2.5, 4.0, 6.0, 8.0)
+AIM_SPREAD_M = 1.8
+ROLL_SPREAD_DEG = 3.0
+
+
+def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    world = preset_world(seed)
+    camera = default_camera()
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 2000]))
+    total = IMAGE_COUNT[size]
+    splits = split_assignment(rng, total)
+    names = marker_names()
+    progress.start(total, f"markers ({size})")
+    per_split: dict[str, dict[str, list]] = {s: {"poses": [], "meta": []} for s in ("train", "val", "test")}
+    instance_counts = np.zeros(len(names), int)
+    for index in range(total):
+        split = splits[index]
+        frame = len(per_split[split]["poses"])
+        target = world.markers[int(rng.integers(len(world.markers)))]
+        tilt = float(rng.choice(TILTS_DEG))
+        altitude = float(rng.choice(ALTITUDES_M)) * rng.uniform(0.9, 1.1)
+        yaw = float(rng.uniform(0, 360))
+        aim = np.array([target.x, target.y]) + rng.normal(0.0, AIM_SPREAD_M, 2)
+        # Put the camera where its optical axis meets the ground at the aim point.
+        back = altitude / math.tan(math.radians(tilt)) if tilt < 89.999 else 0.0
+        position = (aim[0] - back * math.cos(math.radians(yaw)), aim[1] - back * math.sin(math.radians(yaw)), altitude)
+        pose = camera_pose(position, yaw, tilt, float(rng.uniform(-ROLL_SPREAD_DEG, ROLL_SPREAD_DEG)))
+        visit = int(rng.integers(0, 1 << 30))
+        view = render(world, camera, pose, visit=visit)
+        condition = random_condition(rng, 1.0)
+        labels = marker_labels(world, camera, view, MIN_VISIBLE)
+        stem = f"{frame:06d}"
+        write_png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
+        write_text(out / "labels" / split / f"{stem}.txt", format_yolo_pose(labels, camera.image_width, camera.image_height))
+        write_text(out / "voc" / split / f"{stem}.xml",
+                   format_voc(f"{stem}.png", labels, names, camera.image_width, camera.image_height))
+        for label in labels:
+            instance_counts[label.class_id] += 1
+        per_split[split]["poses"].append(pose)
+        record = {**pose_record(pose), **condition.as_record()}
+        per_split[split]["meta"].append([f"{stem}.png"] + [record[f] for f in META_POSE_FIELDS] + [visit, len(labels)]
+                                        + [record[f] for f in META_CONDITION_FIELDS])
+        progress.advance()
+    for split, data in per_split.items():
+        poses = np.stack(data["poses"]) if data["poses"] else np.zeros((0, 4, 4))
+        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(poses)), poses))
+        write_csv(out / "meta" / f"{split}.csv", ["image"] + META_POSE_FIELDS + ["visit", "labelled_markers"]
+                  + META_CONDITION_FIELDS, data["meta"])
+    write_camera(out, camera)
+    write_markers_csv(out / "markers.csv", world.markers)
+    write_yaml(out / "dataset.yaml", {
+        **header("markers", seed, size),
+        "path": ".",
+        "train": "images/train",
+        "val": "images/val",
+        "test": "images/test",
+        "nc": len(names),
+        "names": names,
+        "kpt_shape": [5, 3],
+        "keypoints": "4 marker corners in markers.csv order (see vloc_runtime.formats.Marker), then the centre",
+        "visibility": "2 visible, 1 in the image but covered, 0 outside the image (x = y = 0)",
+        "pixel_convention": "normalised = OpenCV pixel coordinate (pixel centres at integers) / image size",
+        "min_visible_fraction": round(MIN_VISIBLE, 6),
+        "marker_sizes_m": {m.id: m.size_m for m in world.markers},
+        "tilts_deg": list(TILTS_DEG),
+        "altitudes_m": list(ALTITUDES_M),
+        "split_counts": {s: len(d["poses"]) for s, d in per_split.items()},
+        "instances_per_class": {names[i]: int(c) for i, c in enumerate(instance_counts)},
+        "camera_file": "camera.yaml",
+        "markers_file": "markers.csv",
+        "poses": {s: f"poses/{s}.txt" for s in per_split},
+        "world": world_record(world),
+        "camera": camera_record(camera),
+    }, header="vloc synthetic dataset: UAVLD-like markers (vloc-data generate markers)")
