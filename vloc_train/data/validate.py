@@ -42,6 +42,8 @@ from vloc_train.data.formats.yolo import (
     read_yolo_dataset,
 )
 
+# A folder's dataset description goes by one of these names (ultralytics uses data.yaml).
+DATASET_YAML_NAMES = ("dataset", "data")
 # Below this many files a progress bar is more noise than help.
 PROGRESS_MIN_ITEMS = 200
 
@@ -540,7 +542,14 @@ def detect_targets(path: Path) -> list[tuple[str, Path]]:
         raise FileNotFoundError(f"{path}: no such file or folder")
     targets: list[tuple[str, Path]] = []
     for candidate in sorted(path.glob("*.y*ml")):
-        kind = _dataset_yaml_kind(candidate)
+        try:
+            kind = _dataset_yaml_kind(candidate)
+        except FormatError:
+            # camera.yaml (OpenCV FileStorage) and other side files are not datasets; a
+            # broken dataset description, though, must be reported.
+            if candidate.stem in DATASET_YAML_NAMES:
+                raise
+            continue
         if kind is not None:
             targets.append((kind, candidate))
     targets += [("pairs", csv_path) for csv_path in sorted(path.glob("*.csv")) if _is_pairs_csv(csv_path)]

@@ -1,11 +1,12 @@
 """Pascal VOC XML annotations: one file per image with pixel boxes.
 
-Coordinates are read and written as continuous pixel positions with the origin at the
-image's top-left corner (``xmin = (cx - w / 2) * width`` for a YOLO box), not the
-1-based integer convention of the original devkit; floats are written when a box is
-not on whole pixels, so YOLO -> VOC -> YOLO is lossless to float rounding. An optional,
-non-standard ``<keypoints>`` element (``x y v`` per keypoint, pixels) carries pose
-keypoints; tools that do not know it ignore it.
+The file follows the devkit convention: ``xmin..xmax`` are 1-based, inclusive pixel
+indices, so a box covering pixels 0..9 of a row (0-based) is written ``xmin 1, xmax 10``.
+In memory (:class:`VocObject`) boxes are continuous pixel edges with the origin at the
+image's top-left corner, the convention YOLO and COCO use: ``x0 = xmin - 1``, ``x1 = xmax``.
+Non-integer values are written when a box is not on whole pixels, so YOLO -> VOC -> YOLO
+is lossless to float rounding. An optional, non-standard ``<keypoints>`` element (``x y v``
+per keypoint, continuous pixels) carries pose keypoints; other tools ignore it.
 
 Folder layouts understood: ``DIR/{train,val,test}/*.xml`` (split subfolders),
 ``DIR/Annotations/*.xml`` + ``DIR/ImageSets/Main/{split}.txt`` (the VOC devkit) and a
@@ -72,6 +73,8 @@ def _parse_tree(data: bytes) -> _Node:
 
 @dataclass
 class VocObject:
+    """One object; ``xmin..ymax`` are continuous pixel edges (0-based), not the file's 1-based indices."""
+
     name: str
     xmin: float
     ymin: float
@@ -153,6 +156,8 @@ def parse_voc_xml(path: str | os.PathLike) -> tuple[VocAnnotation | None, list[F
         if not all(math.isfinite(v) for v in coords.values()):
             problems.append(format_error(path, "<bndbox> needs numeric xmin, ymin, xmax, ymax", box.line))
             continue
+        coords["xmin"] -= 1.0  # 1-based inclusive indices -> continuous edges
+        coords["ymin"] -= 1.0
         if coords["xmax"] <= coords["xmin"] or coords["ymax"] <= coords["ymin"]:
             problems.append(format_error(path, f"non-positive box size {coords}", box.line))
             continue
@@ -235,7 +240,7 @@ def format_voc_xml(annotation: VocAnnotation) -> str:
             "    <pose>Unspecified</pose>",
             f"    <truncated>{obj.truncated}</truncated>",
             f"    <difficult>{obj.difficult}</difficult>",
-            f"    <bndbox><xmin>{_number(obj.xmin)}</xmin><ymin>{_number(obj.ymin)}</ymin>"
+            f"    <bndbox><xmin>{_number(obj.xmin + 1)}</xmin><ymin>{_number(obj.ymin + 1)}</ymin>"
             f"<xmax>{_number(obj.xmax)}</xmax><ymax>{_number(obj.ymax)}</ymax></bndbox>",
         ]
         if obj.keypoints:
