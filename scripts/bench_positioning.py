@@ -210,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         "cpu_count": os.cpu_count(),
         "machine": platform.platform(),
         "processor": platform.processor(),
+        "load_average_1_5_15min": list(os.getloadavg()),  # other work on the machine slows every figure
         "data": str(args.data),
         "results": results,
         "goal": {"fps_at_320": 100, "fps_at_640": 25, "paper_fps_gpu": 62},

@@ -63,9 +63,9 @@ def _progress(items, description: str):
 
 
 def _read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
-    from vloc_runtime.commands.pnp import read_groups
+    from vloc_runtime.commands.pnp import dataset_altitude_levels, read_groups
 
-    return read_groups(path, images) if path.is_file() else {}
+    return read_groups(path, images, dataset_altitude_levels(images[0].parent)) if path.is_file() else {}
 
 
 def _trajectory(estimates: list[PoseEstimate]) -> Trajectory:

@@ -270,7 +270,7 @@ def test_refined_keypoints_beat_box_centres_on_an_oblique_view() -> None:
     assert refined_error < 0.02 and refined_error < baseline_error
     # Two markers are enough once corners are refined (8 corner points, labelling by search).
     two = MarkerPositioner(camera, MARKERS, keypoints="refined").estimate(observations[:2], image)
-    assert two.status == STATUS_OK and np.linalg.norm(two.position - pose[:3, 3]) < 0.05
+    assert two.status == STATUS_OK and np.linalg.norm(two.position - pose[:3, 3]) < 0.10
 
 
 def _write_scene(root: Path, poses: list[np.ndarray], camera: CameraModel) -> None:

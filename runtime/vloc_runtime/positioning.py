@@ -141,7 +141,11 @@ def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
 
 
 def refine_marker_quad(
-    grey: np.ndarray, box_xyxy: Sequence[float], margin: float = 0.15, camera: CameraModel | None = None
+    grey: np.ndarray,
+    box_xyxy: Sequence[float],
+    margin: float = 0.15,
+    camera: CameraModel | None = None,
+    sub_pixel: str = "edges",
 ) -> np.ndarray | None:
     """The 4 image corners of the dark marker square inside ``box_xyxy`` (clockwise on screen), or None.
 
@@ -190,19 +194,102 @@ def refine_marker_quad(
         quad = _distort_pixels(quad + offset, camera) - offset
     if _signed_area(quad) < 0:
         quad = quad[::-1].copy()
-    side = min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
-    window = int(np.clip(side / 8, 2, 6))
-    refined = cv2.cornerSubPix(
-        roi,
-        quad.reshape(-1, 1, 2).astype(np.float32),
-        (window, window),
-        (-1, -1),
-        (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01),
-    ).reshape(4, 2)
-    # cornerSubPix can wander off on a blurred corner; keep the line-fit corner then.
-    moved = np.linalg.norm(refined - quad, axis=1)
-    quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
+    roi_height, roi_width = roi.shape[:2]
+    inside = (
+        (quad[:, 0] >= 0) & (quad[:, 1] >= 0) & (quad[:, 0] <= roi_width - 1) & (quad[:, 1] <= roi_height - 1)
+    )
+    if not np.all(inside):
+        return None  # the fitted square leaves its own box: not the marker's outline
+    if sub_pixel == "edges":
+        edged = _refine_edges(roi.astype(np.float32), quad, camera if distorted else None, offset)
+        if edged is not None:
+            quad = edged
+    elif sub_pixel == "corners":
+        side = min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
+        window = int(np.clip(side / 8, 2, 6))
+        refined = cv2.cornerSubPix(
+            roi,
+            quad.reshape(-1, 1, 2).astype(np.float32),
+            (window, window),
+            (-1, -1),
+            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01),
+        ).reshape(4, 2)
+        # cornerSubPix can wander off on a blurred corner; keep the line-fit corner then.
+        moved = np.linalg.norm(refined - quad, axis=1)
+        quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
     return quad + np.array([left, top], dtype=np.float64)
+
+
+def _refine_edges(
+    roi: np.ndarray, quad: np.ndarray, camera: CameraModel | None, offset: np.ndarray
+) -> np.ndarray | None:
+    """Move each side onto the image edge: the mid-level crossing of intensity profiles across it.
+
+    The contour of a thresholded blob runs through the centres of its boundary pixels, about
+    half a pixel inside the true edge, and shifts further with the threshold. Sampling the
+    grey levels across each side and taking where they cross halfway between the dark border
+    and the white quiet zone locates the edge to a small fraction of a pixel. Lines are fitted
+    in undistorted pixels when ``camera`` is given.
+    """
+    centre = quad.mean(axis=0)
+    lines = []
+    for index in range(4):
+        start, end = quad[index], quad[(index + 1) % 4]
+        length = float(np.linalg.norm(end - start))
+        if length < 6:
+            return None
+        direction = (end - start) / length
+        normal = np.array([-direction[1], direction[0]])
+        if np.dot(normal, (start + end) / 2 - centre) < 0:
+            normal = -normal  # outward
+        # Stay within the black border (1/6 of the side) and the white quiet zone around it.
+        reach = float(np.clip(0.12 * length, 1.5, 4.0))
+        steps = np.linspace(-reach, reach, int(round(2 * reach / 0.25)) + 1)
+        along = np.linspace(0.15, 0.85, max(6, int(length / 2)))
+        bases = start[None, :] + along[:, None] * (end - start)[None, :]
+        samples = bases[:, None, :] + steps[None, :, None] * normal[None, None, :]
+        profiles = cv2.remap(
+            roi, samples[..., 0].astype(np.float32), samples[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+        edge_points = []
+        for base, profile in zip(bases, profiles):
+            dark, bright = (
+                float(profile[: len(profile) // 3].mean()),
+                float(profile[-(len(profile) // 3) :].mean()),
+            )
+            if bright - dark < 20:
+                continue  # no clear dark-to-light edge here (occlusion, glare)
+            level = (dark + bright) / 2
+            above = np.nonzero(profile >= level)[0]
+            if not len(above) or above[0] == 0:
+                continue
+            k = int(above[0])
+            fraction = (level - profile[k - 1]) / max(profile[k] - profile[k - 1], 1e-6)
+            edge_points.append(base + (steps[k - 1] + fraction * (steps[k] - steps[k - 1])) * normal)
+        if len(edge_points) < 3:
+            return None
+        points = np.asarray(edge_points)
+        if camera is not None:
+            points = _undistort_pixels(points + offset, camera) - offset
+        line = (
+            cv2.fitLine(points.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
+            .reshape(4)
+            .astype(np.float64)
+        )
+        lines.append(line)
+    corners = []
+    for index in range(4):
+        point = _line_intersection(lines[index - 1], lines[index])
+        if point is None:
+            return None
+        corners.append(point)
+    corners = np.asarray(corners)
+    if camera is not None:
+        corners = _distort_pixels(corners + offset, camera) - offset
+    if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:
+        return None  # the edges disagree with the outline: keep the outline
+    return corners
 
 
 def _undistort_pixels(points: np.ndarray, camera: CameraModel) -> np.ndarray:
@@ -282,6 +369,7 @@ class MarkerPositioner:
         ransac_min_markers: int = 5,
         ransac_threshold_px: float = 6.0,
         min_points: int = 4,
+        outlier_marker_px: float = 3.0,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -291,6 +379,7 @@ class MarkerPositioner:
         self.ransac_min_markers = ransac_min_markers
         self.ransac_threshold_px = ransac_threshold_px
         self.min_points = max(4, min_points)
+        self.outlier_marker_px = outlier_marker_px
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
@@ -467,6 +556,31 @@ class MarkerPositioner:
         solved = self._solve(world_in, image_in)
         if solved is None:
             return degenerate(STATUS_PNP_FAILED, "solvePnP found no solution")
+        # A marker whose keypoints disagree with the others (an occluder fused with its border,
+        # a misread box) is dropped and the pose solved again, also below the RANSAC count.
+        owners = np.concatenate([np.full(1 + (0 if p.corners is None else 4), p.marker.id) for p in points])
+        for _ in range(2):
+            kept_ids = sorted(set(owners[inlier_mask].tolist()))
+            if len(kept_ids) < 2:
+                break
+            residual = np.linalg.norm(self._project(world, solved[0], solved[1]) - image, axis=1)
+            per_marker = {
+                i: float(np.sqrt(np.mean(residual[inlier_mask & (owners == i)] ** 2))) for i in kept_ids
+            }
+            worst = max(per_marker, key=per_marker.get)
+            others = [v for k, v in per_marker.items() if k != worst]
+            if per_marker[worst] <= max(self.outlier_marker_px, 4.0 * float(np.median(others))):
+                break
+            trial_mask = inlier_mask & (owners != worst)
+            if trial_mask.sum() < self.min_points or are_collinear(world[trial_mask]):
+                break
+            retry = self._solve(world[trial_mask], image[trial_mask])
+            if retry is None:
+                break
+            inlier_mask, solved = trial_mask, retry
+            used = [i for i in used if i != worst]
+            method_prefix += "drop+"
+        world_in, image_in = world[inlier_mask], image[inlier_mask]
         rvec, tvec, method = solved
         error = self._reprojection_rms(world_in, image_in, rvec, tvec)
         position = camera_centre(rvec, tvec)

@@ -24,6 +24,7 @@ import csv
 import io
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -109,6 +110,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="per-image CSV with tilt_deg, altitude_m (default: <set>/meta/<split>.csv if present)",
     )
     parser.add_argument(
+        "--altitude-levels",
+        type=float,
+        nargs="+",
+        metavar="M",
+        help="nominal altitudes to group by (default: altitudes_m of the set's dataset.yaml)",
+    )
+    parser.add_argument(
         "--score-threshold", type=float, help="detector confidence threshold (default: the model's metadata)"
     )
     parser.add_argument(
@@ -136,8 +144,31 @@ def default_meta_path(images: Path) -> Path | None:
     return None
 
 
-def read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
-    """tilt_deg and altitude_m per image from a meta CSV (column ``image`` = file name)."""
+def dataset_altitude_levels(images: Path) -> list[float] | None:
+    """The nominal altitudes (``altitudes_m: [...]``) of a generated set's dataset.yaml, if any."""
+    if images.parent.name != "images":
+        return None
+    path = images.parent.parent / "dataset.yaml"
+    if not path.is_file():
+        return None
+    for line in path.read_text(errors="replace").splitlines():
+        match = re.match(r"\s*altitudes_m:\s*\[([^\]]*)\]", line)
+        if match:
+            try:
+                return [float(v) for v in match.group(1).split(",") if v.strip()]
+            except ValueError:
+                return None
+    return None
+
+
+def read_groups(
+    path: Path, images: list[Path], altitude_levels: list[float] | None = None
+) -> dict[str, list[object]]:
+    """tilt_deg and altitude_m per image from a meta CSV (column ``image`` = file name).
+
+    Altitudes are snapped to the nearest of ``altitude_levels`` (the flight plan's nominal
+    heights; the drone never holds them exactly), else rounded to 0.5 m.
+    """
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
         columns = reader.fieldnames or []
@@ -159,7 +190,12 @@ def read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
                 raise FormatError(
                     path, f"field {column}: {row[column]!r} for {image.name} is not a number"
                 ) from None
-            labels.append(round(value) if column == "tilt_deg" else round(value, 1))
+            if column == "tilt_deg":
+                labels.append(round(value))
+            elif altitude_levels:
+                labels.append(min(altitude_levels, key=lambda level: abs(level - value)))
+            else:
+                labels.append(round(value * 2) / 2)
         groups[column] = labels
     return groups
 
@@ -190,7 +226,8 @@ def run(args: argparse.Namespace) -> dict:
             f"{args.truth}: {len(truth)} poses for {len(images)} images; expected one pose per image in sorted order"
         )
     meta_path = args.meta or default_meta_path(args.images)
-    groups = read_groups(meta_path, images) if meta_path else {}
+    levels = args.altitude_levels or dataset_altitude_levels(args.images)
+    groups = read_groups(meta_path, images, levels) if meta_path else {}
 
     positioner = MarkerPositioner(
         camera,
