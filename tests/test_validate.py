@@ -187,3 +187,17 @@ def test_cli_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert vloc_data(["validate", str(tmp_path), "--quiet"]) == 1
     assert "0000.txt:1: error: expected 20 numbers" in capsys.readouterr().out
     assert vloc_data(["validate", str(tmp_path / "missing")]) == 2
+
+
+@pytest.mark.slow
+def test_generated_pairs_set_validates_and_corruption_is_named(tmp_path: Path) -> None:
+    from vloc_train.data.synth import generate
+
+    root = generate("pairs", tmp_path / "pairs", seed=0, size="small")
+    report = validate(root, progress=False)
+    assert report.ok, report.format_report()
+    victim = sorted((root / "images").glob("*.png"))[0]
+    truncate(victim)
+    report = validate(root, progress=False)
+    assert not report.ok and any(p.file == str(victim) for p in report.problems)
+    assert vloc_data(["validate", str(root), "--quiet"]) == 1
