@@ -7,6 +7,7 @@ learnable in a few steps, so metrics move and checkpoints differ between epochs.
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import lightning as L
@@ -43,7 +44,8 @@ class TinyModule(VlocModule):
     monitor = "val/auc_roc"
     monitor_mode = "max"
 
-    def __init__(self, width: int = 8, lr: float = 0.05, image_size: int = 16, step_gamma: float = 0.5, dropout: float = 0.2):
+    def __init__(self, width: int = 8, lr: float = 0.05, image_size: int = 16, step_gamma: float = 0.5, dropout: float = 0.2,
+                 step_delay_s: float = 0.0):  # fmt: skip
         super().__init__()
         self.save_hyperparameters()
         self.net = TinyNet(width)
@@ -55,6 +57,8 @@ class TinyModule(VlocModule):
 
     def training_step(self, batch, batch_idx):
         images, labels = batch
+        if self.hparams.step_delay_s:
+            time.sleep(self.hparams.step_delay_s)  # gives the kill-and-resume test time to kill mid-run
         # Dropout on the input makes the result depend on the RNG: resume must restore it.
         scores = self.net(self.dropout(images))
         loss = nn.functional.binary_cross_entropy(scores, labels.float())

@@ -142,8 +142,14 @@ def test_group_option_instantiates(group: str, option: str, tmp_path: Path) -> N
         sweeper = cfg.hydra.sweeper
         assert "optuna" in sweeper._target_.lower() or "sweeper" in sweeper._target_.lower()
         assert sweeper.get("params"), f"hparams_search/{option} defines no search space"
-        for key in sweeper.params:
-            assert OmegaConf.select(cfg, key) is not None, f"hparams_search/{option} searches {key}, which the config lacks"
+        hydra.utils.instantiate(sweeper.sampler)
+        # The search space must exist in at least one experiment it can be combined with.
+        experiments = [o for g, o in OPTIONS if g == "experiment"]
+        fitting = [
+            name for name in experiments
+            if all(OmegaConf.select(_compose(primary, [f"experiment={name}", *overrides], tmp_path), key) is not None for key in sweeper.params)
+        ]  # fmt: skip
+        assert fitting, f"hparams_search/{option} searches {list(sweeper.params)}, which no experiment defines"
         return
     if group.startswith("hydra"):
         assert cfg.hydra.launcher._target_

@@ -22,7 +22,11 @@ CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 def log_lightning_to_file() -> None:
     """Lightning's own logger does not propagate to the root logger: give it Hydra's train.log handler too."""
     lightning_logger = logging.getLogger("lightning.pytorch")
-    for handler in logging.getLogger().handlers:
+    root_handlers = logging.getLogger().handlers
+    for handler in list(lightning_logger.handlers):
+        if isinstance(handler, logging.FileHandler) and handler not in root_handlers:
+            lightning_logger.removeHandler(handler)  # left over from an earlier run in this process
+    for handler in root_handlers:
         if isinstance(handler, logging.FileHandler) and handler not in lightning_logger.handlers:
             lightning_logger.addHandler(handler)
 
