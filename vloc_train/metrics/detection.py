@@ -45,19 +45,24 @@ def pairwise_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
 
 
 def match_image_class(ious: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
-    """pycocotools' greedy matching: (T, D) bool, True where det d is a true positive at threshold t."""
+    """pycocotools' greedy matching: (T, D) bool, True where det d is a true positive at threshold t.
+
+    Dets go in score order; each takes the still-free gt of highest IoU >= t (on ties the
+    last such gt, as pycocotools' loop does).
+    """
     num_dets, num_gts = ious.shape
     matched = np.zeros((len(thresholds), num_dets), dtype=bool)
+    if num_dets == 0 or num_gts == 0:
+        return matched
+    reversed_ious = ious[:, ::-1]
     for t_index, threshold in enumerate(thresholds):
-        gt_taken = np.zeros(num_gts, dtype=bool)
-        for det in range(num_dets):
-            best_iou, best_gt = min(threshold, 1 - 1e-10), -1
-            for gt in range(num_gts):
-                if gt_taken[gt] or ious[det, gt] < best_iou:
-                    continue
-                best_iou, best_gt = ious[det, gt], gt
-            if best_gt >= 0:
-                gt_taken[best_gt] = True
+        limit = min(threshold, 1 - 1e-10)
+        free = np.ones(num_gts, dtype=bool)
+        for det in np.flatnonzero((ious >= limit).any(1)):
+            candidates = np.where(free[::-1] & (reversed_ious[det] >= limit), reversed_ious[det], -1.0)
+            best = int(np.argmax(candidates))
+            if candidates[best] >= 0:
+                free[num_gts - 1 - best] = False
                 matched[t_index, det] = True
     return matched
 

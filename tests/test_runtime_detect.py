@@ -1,0 +1,138 @@
+"""Export + runtime parity: detections of the ONNX file through vloc_runtime equal the training side's."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from detection_toy import make_toy_yolo_dataset
+from vloc_runtime.detection import Detector, LetterboxInfo, batched_nms, box_iou, letterbox, soft_nms, unletterbox_boxes
+from vloc_runtime.model import load_onnx
+
+from vloc_train.cli.metrics import main as metrics_main
+from vloc_train.data.detection_datamodule import DetectionDataModule
+from vloc_train.export.onnx_export import export_onnx, verify_onnx
+from vloc_train.lit.detect import DetectionModule
+from vloc_train.models import box_ops
+from vloc_runtime.cli import main as runtime_main
+
+torch.set_num_threads(2)
+CONF = 0.6
+
+
+def confident_random_module(structure: str, head: str) -> DetectionModule:
+    """A random network whose class scores spread widely (few near any threshold; NMS has real work), BN statistics set."""
+    torch.manual_seed(3)
+    module = DetectionModule(num_classes=3, class_names=["red", "green", "blue"], imgsz=128, structure=structure, head=head, conf_threshold=CONF)
+    for branch in module.model.head.class_branches:
+        torch.nn.init.normal_(branch[-1].weight, std=0.05)
+        torch.nn.init.zeros_(branch[-1].bias)
+    module.train()
+    for layer in module.modules():
+        if isinstance(layer, torch.nn.BatchNorm2d):
+            layer.momentum = 1.0  # running statistics = those of the calibration batch
+    with torch.no_grad():
+        module.model(torch.rand(4, 3, 128, 128))
+    return module.eval()
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    return make_toy_yolo_dataset(tmp_path_factory.mktemp("toy"), {"train": 2, "val": 4})
+
+
+@pytest.mark.parametrize("structure, head", [("full", "detect"), ("trim", "gdetect")])
+def test_runtime_detections_equal_training_predictions(tmp_path, toy, structure, head):
+    module = confident_random_module(structure, head)
+    path = export_onnx(module, tmp_path / "model.onnx").path
+    assert verify_onnx(module, path, batches=1, batch_size=2) < 0.05  # pixels (boxes reach hundreds), scores far closer
+    model = load_onnx(path, "detect")
+    assert model.metadata["class_names"] == ["red", "green", "blue"]
+    assert model.metadata["strides"] == list(module.model.strides)
+    assert model.input_size == (128, 128)
+    detector = Detector(model)
+
+    datamodule = DetectionDataModule(str(toy), imgsz=128, batch_size=2, num_workers=0, validate=False)
+    datamodule.setup("fit")
+    compared = 0
+    for image_tensor, _, meta in (datamodule.datasets["val"][i] for i in range(4)):
+        with torch.no_grad():
+            reference = module.predict_images(image_tensor[None], conf_threshold=CONF)[0].numpy().astype(np.float64)
+        reference_boxes = unletterbox_boxes(reference[:, :4], LetterboxInfo(*meta["letterbox"]))
+        found = detector(cv2.imread(meta["path"]))
+        assert len(found) == len(reference)
+        if len(found):
+            # Order may differ where scores tie to float precision, so match one to one by class and IoU.
+            ious = box_iou(found.boxes_xyxy, reference_boxes)
+            ious[found.class_ids[:, None] != reference[None, :, 5].astype(np.int64)] = -1
+            taken = np.zeros(len(reference), bool)
+            for row in np.argsort(-found.scores, kind="stable"):
+                column = int(np.argmax(np.where(taken, -1, ious[row])))
+                assert ious[row, column] >= 0.99, "a runtime detection has no training-side twin"
+                assert abs(found.scores[row] - reference[column, 4]) < 1e-4
+                taken[column] = True
+        compared += len(found)
+    assert compared > 0  # the test compared real detections
+
+
+def test_letterbox_maps_boxes_back_exactly():
+    image = np.zeros((90, 160, 3), np.uint8)
+    padded, info = letterbox(image, (128, 128))
+    assert padded.shape == (128, 128, 3) and info.scale == pytest.approx(0.8) and info.pad_y == 28 and info.pad_x == 0
+    boxes = np.array([[10.0, 20.0, 50.0, 70.0]])
+    in_input = boxes * info.scale + [info.pad_x, info.pad_y, info.pad_x, info.pad_y]
+    np.testing.assert_allclose(unletterbox_boxes(in_input, info), boxes)
+
+
+def test_numpy_nms_and_soft_nms_equal_torch():
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(0, 100, (60, 2))
+    boxes = np.concatenate((xy, xy + rng.uniform(5, 40, (60, 2))), 1)
+    scores = rng.uniform(0.05, 1, 60)
+    classes = rng.integers(0, 3, 60)
+    keep, _ = batched_nms(boxes, scores, classes, 0.5)
+    torch_keep, _ = box_ops.batched_nms(torch.tensor(boxes), torch.tensor(scores), torch.tensor(classes), 0.5)
+    assert keep.tolist() == torch_keep.tolist()
+    soft_keep, soft_scores = soft_nms(boxes, scores, 0.5)
+    torch_soft_keep, torch_soft_scores = box_ops.soft_nms(torch.tensor(boxes), torch.tensor(scores), 0.5)
+    assert soft_keep.tolist() == torch_soft_keep.tolist()
+    np.testing.assert_allclose(soft_scores, torch_soft_scores.numpy(), atol=1e-6)
+
+
+def test_soft_nms_decays_by_the_gaussian_of_iou():
+    boxes = np.array([[0, 0, 10, 10], [0, 0, 10, 5], [50, 50, 60, 60]], dtype=float)
+    keep, scores = soft_nms(boxes, np.array([0.9, 0.8, 0.7]), sigma=0.5)
+    assert keep.tolist() == [0, 2, 1]
+    assert scores[2] == pytest.approx(0.8 * np.exp(-(0.5**2) / 0.5))
+
+
+def test_detect_command_writes_coco_results_that_vloc_metrics_scores(tmp_path, toy, capsys):
+    module = confident_random_module("trim", "gdetect")
+    path = export_onnx(module, tmp_path / "model.onnx").path
+    out = tmp_path / "preds.json"
+    images = toy.parent / "images" / "val"
+    assert runtime_main(["detect", "--model", str(path), "--images", str(images), "--out", str(out), "--draw", str(tmp_path / "drawn")]) == 0
+    results = json.loads(out.read_text())
+    assert results and {"image_id", "category_id", "bbox", "score"} <= set(results[0])
+    assert len(list((tmp_path / "drawn").glob("*.png"))) == 4
+    # ground truth in COCO for the same images (ids: sorted order from 1, category = class + 1)
+    gt = {"images": [], "annotations": [], "categories": [{"id": i + 1, "name": n} for i, n in enumerate(["red", "green", "blue"])]}
+    for image_id, image in enumerate(sorted(images.iterdir()), start=1):
+        gt["images"].append({"id": image_id, "file_name": image.name, "width": 128, "height": 96})
+        for line in (toy.parent / "labels" / "val" / f"{image.stem}.txt").read_text().split("\n"):
+            if line.strip():
+                cls, cx, cy, w, h = (float(v) for v in line.split())
+                gt["annotations"].append({"id": len(gt["annotations"]) + 1, "image_id": image_id, "category_id": int(cls) + 1,
+                                          "bbox": [(cx - w / 2) * 128, (cy - h / 2) * 96, w * 128, h * 96], "area": w * h * 128 * 96, "iscrowd": 0})
+    (tmp_path / "gt.json").write_text(json.dumps(gt))
+    capsys.readouterr()
+    assert metrics_main(["detection", "--gt", str(tmp_path / "gt.json"), "--pred", str(out)]) == 0
+    assert 0.0 <= json.loads(capsys.readouterr().out)["map50"] <= 1.0
+
+
+def test_detect_command_refuses_a_model_of_another_task(tmp_path, capsys):
+    assert runtime_main(["detect", "--model", str(tmp_path / "missing.onnx"), "--images", str(tmp_path)]) == 2
+    assert "error" in capsys.readouterr().err

@@ -1,0 +1,269 @@
+"""``DetectionModule``: the YOLOv8 family (YOLOv8n/s, GDetect, TrimYOLO, Wise-IoU, Lightv8n) as a VlocModule.
+
+Every variant is a constructor argument (so a Hydra config): ``head`` (detect | gdetect),
+``structure`` (full | trim), ``scale`` (n | s), ``box_loss`` (ciou, giou, diou, wiou_v1..3).
+
+Optimisation follows ultralytics / seed 002: SGD (Nesterov) in three parameter groups
+(weights with weight decay; BatchNorm weights and all biases without), linear decay from
+lr0 to lr0 x lrf over the epochs, and a warmup over ``warmup_epochs`` in which the bias
+learning rate falls from ``warmup_bias_lr`` while the others rise from 0 and momentum rises
+from ``warmup_momentum``. Unlike ultralytics we step every batch (no accumulation to a
+nominal batch of 64) and apply no minimum of 100 warmup iterations, which suits short
+CPU runs; the EMA of the weights is the spine's ``callbacks/ema`` (decay 0.9999, ramp
+2000 steps in the paper experiments). AMP comes from ``trainer=gpu`` (16-mixed).
+
+The monitor is ``val/map50_95`` (COCO's primary metric, task/detect.yaml).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from vloc_runtime.detection import LetterboxInfo, unletterbox_boxes
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.lit.base import VlocModule
+from vloc_train.losses.detection import DetectionLoss
+from vloc_train.losses.iou import wiou_momentum
+from vloc_train.metrics.detection import DetectionResult, ImageBoxes, evaluate_detections, save_detection_plots
+from vloc_train.models.blocks import fuse_model
+from vloc_train.models.box_ops import postprocess_predictions
+from vloc_train.models.yolov8 import DecodedDetector, build_yolov8
+
+log = logging.getLogger(__name__)
+
+
+class DetectionModule(VlocModule):
+    task = "detect"
+    monitor = "val/map50_95"
+    monitor_mode = "max"
+    runtime_pipeline = "vloc_runtime.detection:Detector"
+
+    def __init__(
+        self,
+        num_classes: int = 13,
+        class_names: list[str] | None = None,
+        scale: str = "n",
+        head: str = "detect",
+        structure: str = "full",
+        reg_max: int = 16,
+        imgsz: int = 640,
+        box_loss: str = "ciou",
+        wiou_alpha: float = 1.9,
+        wiou_delta: float = 3.0,
+        wiou_momentum: float | None = None,
+        box_gain: float = 7.5,
+        cls_gain: float = 0.5,
+        dfl_gain: float = 1.5,
+        lr0: float = 0.01,
+        lrf: float = 0.01,
+        momentum: float = 0.937,
+        weight_decay: float = 5e-4,
+        warmup_epochs: float = 3.0,
+        warmup_momentum: float = 0.8,
+        warmup_bias_lr: float = 0.1,
+        gradient_clip_norm: float = 10.0,
+        val_conf_threshold: float = 0.001,
+        conf_threshold: float = 0.25,
+        iou_threshold: float = 0.7,
+        max_detections: int = 300,
+        soft_nms: bool = False,
+        soft_nms_sigma: float = 0.5,
+    ):
+        super().__init__()
+        self.save_hyperparameters()
+        if imgsz % 32:
+            raise CommandError(f"model.imgsz {imgsz} is not a multiple of the largest stride 32; use {math.ceil(imgsz / 32) * 32}")
+        self.model = build_yolov8(num_classes, scale, head, structure, reg_max)
+        self.criterion = DetectionLoss(
+            num_classes, self.model.strides, reg_max, box_loss, box_gain, cls_gain, dfl_gain,
+            wiou_alpha=wiou_alpha, wiou_delta=wiou_delta, wiou_momentum=wiou_momentum or 0.01,
+        )  # fmt: skip
+        self.class_names = list(class_names) if class_names else [str(i) for i in range(num_classes)]
+        if len(self.class_names) != num_classes:
+            raise CommandError(f"model.class_names has {len(self.class_names)} names but num_classes is {num_classes}")
+        self._eval_images: dict[str, tuple[list[ImageBoxes], list[ImageBoxes]]] = {}
+        self.results: dict[str, DetectionResult] = {}
+
+    def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        return self.model(images)
+
+    # ------------------------------------------------------------------ data checks
+    def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if datamodule is None or not hasattr(datamodule, "num_classes"):
+            return
+        datamodule.setup(stage)
+        if datamodule.num_classes != self.hparams.num_classes:
+            raise CommandError(
+                f"dataset {datamodule.hparams.dataset_yaml} has {datamodule.num_classes} classes but model.num_classes is "
+                f"{self.hparams.num_classes}; set model.num_classes={datamodule.num_classes}"
+            )
+        if datamodule.imgsz != self.hparams.imgsz:
+            raise CommandError(f"data.imgsz {datamodule.imgsz} differs from model.imgsz {self.hparams.imgsz}; set both (the experiment does)")
+        if not self.hparams.class_names:
+            self.class_names = list(datamodule.names)
+
+    # ------------------------------------------------------------------ optimisation
+    def configure_optimizers(self):
+        decay, no_decay, biases = [], [], []
+        for module in self.model.modules():
+            for name, parameter in module.named_parameters(recurse=False):
+                if not parameter.requires_grad:
+                    continue
+                if name == "bias":
+                    biases.append(parameter)
+                elif isinstance(module, nn.BatchNorm2d):
+                    no_decay.append(parameter)
+                else:
+                    decay.append(parameter)
+        hp = self.hparams
+        optimizer = torch.optim.SGD(
+            [
+                {"params": decay, "weight_decay": hp.weight_decay, "group": "weights"},
+                {"params": no_decay, "weight_decay": 0.0, "group": "bn"},
+                {"params": biases, "weight_decay": 0.0, "group": "bias"},
+            ],
+            lr=hp.lr0, momentum=hp.momentum, nesterov=True,
+        )  # fmt: skip
+        return optimizer
+
+    def lr_factor(self, epoch: float) -> float:
+        """Linear decay from 1 to lrf over max_epochs."""
+        epochs = max(self.trainer.max_epochs or 1, 1)
+        return (1 - epoch / epochs) * (1.0 - self.hparams.lrf) + self.hparams.lrf
+
+    def on_fit_start(self) -> None:
+        if self.hparams.box_loss.startswith("wiou") and self.hparams.wiou_momentum is None:
+            batches = int(self.trainer.num_training_batches) if math.isfinite(self.trainer.num_training_batches) else 100
+            self.criterion.set_wiou_momentum(wiou_momentum(batches, self.trainer.max_epochs or 1))
+
+    def on_train_epoch_start(self) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is not None and hasattr(datamodule, "set_epoch"):
+            datamodule.set_epoch(self.current_epoch, self.trainer.max_epochs or 1)
+
+    def on_train_batch_start(self, batch, batch_index: int) -> None:
+        hp = self.hparams
+        batches = self.trainer.num_training_batches
+        batches = int(batches) if math.isfinite(batches) else 1
+        step = self.current_epoch * batches + batch_index
+        warmup_steps = round(hp.warmup_epochs * batches)
+        factor = self.lr_factor(self.current_epoch)
+        for optimizer in self.trainer.optimizers:
+            for group in optimizer.param_groups:
+                target = hp.lr0 * factor
+                if step < warmup_steps:
+                    start = hp.warmup_bias_lr if group.get("group") == "bias" else 0.0
+                    group["lr"] = float(np.interp(step, [0, warmup_steps], [start, target]))
+                    group["momentum"] = float(np.interp(step, [0, warmup_steps], [hp.warmup_momentum, hp.momentum]))
+                else:
+                    group["lr"] = target
+                    group["momentum"] = hp.momentum
+
+    def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None) -> None:
+        clip = gradient_clip_val if gradient_clip_val is not None else self.hparams.gradient_clip_norm
+        if clip:
+            self.clip_gradients(optimizer, gradient_clip_val=clip, gradient_clip_algorithm=gradient_clip_algorithm or "norm")
+
+    def training_step(self, batch, batch_index: int) -> torch.Tensor:
+        images, targets, _ = batch
+        total, parts = self.criterion(self.model(images), targets)
+        size = images.shape[0]
+        self.log("train/loss", total / size, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
+        self.log_dict({"train/box_loss": parts[0], "train/cls_loss": parts[1], "train/dfl_loss": parts[2]}, on_step=False, on_epoch=True, batch_size=size)
+        return total
+
+    # ------------------------------------------------------------------ evaluation
+    def predict_images(self, images: torch.Tensor, conf_threshold: float | None = None) -> list[torch.Tensor]:
+        """Decoded, NMS-ed detections per image in network-input pixels: (K, 6) x1 y1 x2 y2 score class."""
+        hp = self.hparams
+        decoded = self.model.head.decode(self.model(images))
+        return postprocess_predictions(
+            decoded.float(), hp.val_conf_threshold if conf_threshold is None else conf_threshold, hp.iou_threshold,
+            hp.max_detections, hp.soft_nms, hp.soft_nms_sigma,
+        )  # fmt: skip
+
+    def _eval_step(self, stage: str, batch) -> None:
+        images, targets, metas = batch
+        raw = self.model(images)
+        total, _ = self.criterion(raw, targets)
+        self.log(f"{stage}/loss", total / images.shape[0], on_epoch=True, batch_size=images.shape[0])
+        hp = self.hparams
+        detections = postprocess_predictions(self.model.head.decode(raw).float(), hp.val_conf_threshold, hp.iou_threshold, hp.max_detections, hp.soft_nms, hp.soft_nms_sigma)
+        gts, preds = self._eval_images.setdefault(stage, ([], []))
+        for found, meta in zip(detections, metas):
+            info = LetterboxInfo(*meta["letterbox"])
+            found = found.detach().cpu().numpy().astype(np.float64)
+            gts.append(ImageBoxes(meta["boxes_xyxy"], meta["class_ids"]))
+            preds.append(ImageBoxes(unletterbox_boxes(found[:, :4], info), found[:, 5].astype(np.int64), found[:, 4]))
+
+    def validation_step(self, batch, batch_index: int) -> None:
+        self._eval_step("val", batch)
+
+    def test_step(self, batch, batch_index: int) -> None:
+        self._eval_step("test", batch)
+
+    def on_validation_epoch_start(self) -> None:
+        self._eval_images["val"] = ([], [])
+
+    def on_test_epoch_start(self) -> None:
+        self._eval_images["test"] = ([], [])
+
+    def _finish(self, stage: str) -> None:
+        gts, preds = self._eval_images.get(stage, ([], []))
+        if not gts:
+            return
+        result = evaluate_detections(gts, preds, self.class_names)
+        self.results[stage] = result
+        scalars = {"precision": result.precision, "recall": result.recall, "map50": result.map50, "map50_95": result.map50_95}
+        self.final_metrics[stage] = {**scalars, "per_class": result.per_class}
+        self.log_dict({f"{stage}/{key}": value for key, value in scalars.items()})
+
+    def on_validation_epoch_end(self) -> None:
+        self._finish("val")
+
+    def on_test_epoch_end(self) -> None:
+        self._finish("test")
+
+    def save_plots(self, stage: str, directory: Path) -> list[Path]:
+        if stage not in self.results:
+            return []
+        return save_detection_plots(self.results[stage], directory, prefix=f"{stage}_")
+
+    # ------------------------------------------------------------------ export
+    def export_model(self) -> nn.Module:
+        return DecodedDetector(fuse_model(copy.deepcopy(self.model).cpu().float())).eval()
+
+    def export_example_input(self, batch_size: int = 1) -> torch.Tensor:
+        return torch.rand(batch_size, 3, self.hparams.imgsz, self.hparams.imgsz)
+
+    def export_output_names(self) -> list[str]:
+        return ["predictions"]
+
+    def export_metadata(self) -> dict[str, str]:
+        hp = self.hparams
+        return {
+            "class_names": json.dumps(self.class_names),
+            "strides": json.dumps(list(self.model.strides)),
+            "output_format": "predictions (N, 4 + nc, anchors): cx, cy, w, h in input pixels, then sigmoid class scores",
+            "conf_threshold": json.dumps(hp.conf_threshold),
+            "iou_threshold": json.dumps(hp.iou_threshold),
+            "max_detections": json.dumps(hp.max_detections),
+            "soft_nms": json.dumps(hp.soft_nms),
+            "soft_nms_sigma": json.dumps(hp.soft_nms_sigma),
+            "letterbox": "centred, aspect kept, pad 114",
+            "letterbox_pad": "114",
+            "architecture": json.dumps({"family": "yolov8", "scale": hp.scale, "head": hp.head, "structure": hp.structure, "box_loss": hp.box_loss}),
+        }
+
+    def tensorboard_samples(self, batch) -> dict[str, torch.Tensor]:
+        images = batch[0] if isinstance(batch, list | tuple) else batch
+        return {f"samples/{i}": image.detach().float().cpu() for i, image in enumerate(images[:4])}
