@@ -1,0 +1,121 @@
+"""``flight``: image sequences along the seed-000 scenes, for VO, loop closure and mapping.
+
+Each trajectory is flown twice: a ``learning`` pass (frames every 0.125 m, the LSR of seed
+000, at noon) and a later ``localization`` pass (every 0.5 m, the CSR, at another time of
+day, slightly off the learning path, with people and animals moved). Speed 0.5 m/s, so
+timestamps are distance / 0.5. Nadir camera at 5 m by default.
+
+Layout: ``<trajectory>/<pass>/images/*.png`` + ``<trajectory>/<pass>/poses.txt`` (TUM
+camera-to-world; timestamps in seconds) + ``<trajectory>/<pass>/meta.csv``, ``camera.yaml``,
+``dataset.yaml``. Trajectories: ``loop`` (24 m), ``figure8`` (42.5 m), ``s_shape`` (22 m),
+and with ``--size paper`` also ``survey`` (a lawn-mower flight).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from vloc_runtime.formats import write_tum
+
+from vloc_train.data.synth.camera import default_camera
+from vloc_train.data.synth.conditions import Condition, apply_condition
+from vloc_train.data.synth.generate import Progress
+from vloc_train.data.synth.io import write_csv, write_png, write_yaml
+from vloc_train.data.synth.presets._common import (
+    camera_record,
+    header,
+    preset_world,
+    world_record,
+    write_camera,
+)
+from vloc_train.data.synth.render import render
+from vloc_train.data.synth.trajectories import (
+    DEFAULT_SPEED_M_S,
+    LEARNING_SPACING_M,
+    LOCALIZATION_SPACING_M,
+    SCENE_LENGTHS_M,
+    PathSamples,
+    scene,
+    survey,
+)
+
+SETTINGS = {"small": {"width": 320, "height": 240, "survey": False}, "paper": {"width": 640, "height": 480, "survey": True}}
+ALTITUDE_M = 5.0
+LATERAL_OFFSET_M = 0.15
+# Where each scene sits, as fractions of the world extent.
+ANCHORS = {"loop": (0.30, 0.62), "figure8": (0.62, 0.62), "s_shape": (0.45, 0.18)}
+PASSES = {"learning": (LEARNING_SPACING_M, "noon", 0), "localization": (LOCALIZATION_SPACING_M, "evening", 1)}
+
+
+def _pass_condition(time_of_day: str, frame_seed: int) -> Condition:
+    from vloc_train.data.synth.conditions import TIMES_OF_DAY
+
+    gain, gamma, kelvin = TIMES_OF_DAY[time_of_day]
+    return Condition(time_of_day=time_of_day, brightness=gain, gamma=gamma, temperature_k=kelvin, noise_sigma=2.0,
+                     noise_seed=frame_seed)
+
+
+def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    settings = SETTINGS[size]
+    world = preset_world(seed)
+    camera = default_camera(settings["width"], settings["height"])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 4000]))
+    extent = world.extent_m
+    paths: dict[str, dict[str, PathSamples]] = {}
+    for name, (fx, fy) in ANCHORS.items():
+        anchor = (fx * extent, fy * extent)
+        paths[name] = {p: scene(name, anchor, spacing, start_m=0.0 if p == "learning" else spacing / 2)
+                       for p, (spacing, _, _) in PASSES.items()}
+    if settings["survey"]:
+        bounds = (10.0, 10.0, extent - 10.0, extent - 10.0)
+        survey_rng = np.random.default_rng(np.random.SeedSequence([seed, 4001]))
+        learning = survey(survey_rng, bounds, spacing_m=LEARNING_SPACING_M, max_length_m=160.0)
+        localization_rng = np.random.default_rng(np.random.SeedSequence([seed, 4001]))
+        localization = survey(localization_rng, bounds, spacing_m=LOCALIZATION_SPACING_M, max_length_m=160.0)
+        paths["survey"] = {"learning": learning, "localization": localization}
+    total = sum(len(p.distances_m) for passes in paths.values() for p in passes.values())
+    progress.start(total, f"flight ({size})")
+    record: dict[str, dict] = {}
+    for name, passes in paths.items():
+        record[name] = {"length_m": SCENE_LENGTHS_M.get(name, round(float(passes["learning"].distances_m[-1]), 3)),
+                        "closed_loop": name in ("loop", "figure8")}
+        for pass_name, samples in passes.items():
+            spacing, time_of_day, visit = PASSES[pass_name]
+            offsets = None
+            if pass_name == "localization":
+                phase = rng.uniform(0, 2 * np.pi)
+                offsets = LATERAL_OFFSET_M * np.sin(samples.distances_m / 3.0 + phase)
+            trajectory = samples.trajectory(ALTITUDE_M, 90.0, DEFAULT_SPEED_M_S, offsets)
+            folder = out / name / pass_name
+            meta = []
+            for index, pose in enumerate(trajectory.matrices()):
+                frame_seed = int(rng.integers(0, 2**31 - 1))
+                condition = _pass_condition(time_of_day, frame_seed)
+                view = render(world, camera, pose, visit=visit)
+                image_name = f"{index:06d}.png"
+                write_png(folder / "images" / image_name, apply_condition(view.image, condition))
+                meta.append([image_name, f"{trajectory.timestamps[index]:.4f}", f"{samples.distances_m[index]:.4f}",
+                             time_of_day, visit, frame_seed])
+                progress.advance()
+            write_tum(folder / "poses.txt", trajectory)
+            write_csv(folder / "meta.csv", ["image", "timestamp_s", "distance_m", "time_of_day", "visit", "noise_seed"],
+                      meta)
+            record[name][pass_name] = {"frames": len(trajectory), "spacing_m": spacing, "time_of_day": time_of_day,
+                                       "visit": visit, "poses": f"{name}/{pass_name}/poses.txt"}
+    write_camera(out, camera)
+    write_yaml(out / "dataset.yaml", {
+        **header("flight", seed, size),
+        "task": "flight",
+        "trajectories": record,
+        "passes": ["learning", "localization"],
+        "speed_m_s": DEFAULT_SPEED_M_S,
+        "altitude_m": ALTITUDE_M,
+        "tilt_deg": 90.0,
+        "learning_spacing_m": LEARNING_SPACING_M,
+        "localization_spacing_m": LOCALIZATION_SPACING_M,
+        "localization_lateral_offset_m": LATERAL_OFFSET_M,
+        "timestamps": "seconds = distance along the path / speed",
+        "world": world_record(world),
+        "camera": camera_record(camera),
+    }, header="vloc synthetic dataset: flights with learning and localization passes (vloc-data generate flight)")

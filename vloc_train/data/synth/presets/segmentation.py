@@ -1,0 +1,119 @@
+"""``segmentation``: images with class-id masks, depth, object boxes and poses (seed 003).
+
+Cameras anywhere over the town at tilts 45-90 degrees and 6-25 m altitude (a few look up
+far enough to see sky). Split 7:1:2.
+
+Layout: ``images/{split}/*.png``, ``masks/{split}/*.png`` (uint8 class ids, see ``names``;
+``ignore_index`` 255 is never rendered), ``depth/{split}/*.png`` (uint16 millimetres along
+the optical axis, 0 = invalid: sky or beyond 65.535 m), ``labels/{split}/*.txt`` (YOLO boxes
+of ``box_names``), ``poses/{split}.txt`` (TUM camera-to-world, sorted file-name order),
+``meta/{split}.csv``, ``camera.yaml``, ``dataset.yaml``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from vloc_runtime.formats import Trajectory, write_tum
+
+from vloc_train.data.synth import classes as C
+from vloc_train.data.synth.camera import camera_pose, default_camera
+from vloc_train.data.synth.conditions import apply_condition, random_condition
+from vloc_train.data.synth.generate import Progress
+from vloc_train.data.synth.io import write_csv, write_depth_png, write_png, write_text, write_yaml
+from vloc_train.data.synth.labels import BOX_NAMES, MIN_VISIBLE, format_yolo_boxes, object_labels
+from vloc_train.data.synth.presets._common import (
+    META_CONDITION_FIELDS,
+    META_POSE_FIELDS,
+    camera_record,
+    header,
+    pose_record,
+    preset_world,
+    split_assignment,
+    world_record,
+    write_camera,
+)
+from vloc_train.data.synth.render import render
+
+SETTINGS = {"small": {"images": 120, "width": 320, "height": 240}, "paper": {"images": 1000, "width": 640, "height": 480}}
+TILT_RANGE_DEG = (45.0, 90.0)
+LOW_TILT_FRACTION = 0.08  # views tilted up to 20-30 degrees: sky in the frame
+ALTITUDE_RANGE_M = (6.0, 25.0)
+DEPTH_SCALE = 1000
+
+
+def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    settings = SETTINGS[size]
+    world = preset_world(seed)
+    camera = default_camera(settings["width"], settings["height"])
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 3000]))
+    total = settings["images"]
+    splits = split_assignment(rng, total)
+    progress.start(total, f"segmentation ({size})")
+    per_split: dict[str, dict[str, list]] = {s: {"poses": [], "meta": []} for s in ("train", "val", "test")}
+    pixel_counts = np.zeros(len(C.CLASS_NAMES), np.int64)
+    box_counts = np.zeros(len(BOX_NAMES), np.int64)
+    margin = 8.0
+    for index in range(total):
+        split = splits[index]
+        frame = len(per_split[split]["poses"])
+        low = rng.random() < LOW_TILT_FRACTION
+        tilt = float(rng.uniform(20.0, 30.0) if low else rng.uniform(*TILT_RANGE_DEG))
+        altitude = float(rng.uniform(*ALTITUDE_RANGE_M))
+        yaw = float(rng.uniform(0, 360))
+        aim = rng.uniform(margin, world.extent_m - margin, 2)
+        back = min(altitude / math.tan(math.radians(tilt)), 25.0) if tilt < 89.999 else 0.0
+        position = (aim[0] - back * math.cos(math.radians(yaw)), aim[1] - back * math.sin(math.radians(yaw)), altitude)
+        pose = camera_pose(position, yaw, tilt, float(rng.uniform(-5, 5)))
+        visit = int(rng.integers(0, 1 << 30))
+        view = render(world, camera, pose, visit=visit)
+        condition = random_condition(rng, 0.8)
+        labels = object_labels(world, camera, view, MIN_VISIBLE)
+        stem = f"{frame:06d}"
+        write_png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
+        write_png(out / "masks" / split / f"{stem}.png", view.classes)
+        write_depth_png(out / "depth" / split / f"{stem}.png", view.depth, DEPTH_SCALE)
+        write_text(out / "labels" / split / f"{stem}.txt", format_yolo_boxes(labels, camera.image_width, camera.image_height))
+        pixel_counts += np.bincount(view.classes.reshape(-1), minlength=len(C.CLASS_NAMES))[: len(C.CLASS_NAMES)]
+        for label in labels:
+            box_counts[label.class_id] += 1
+        per_split[split]["poses"].append(pose)
+        record = {**pose_record(pose), **condition.as_record()}
+        per_split[split]["meta"].append([f"{stem}.png"] + [record[f] for f in META_POSE_FIELDS] + [visit, len(labels)]
+                                        + [record[f] for f in META_CONDITION_FIELDS])
+        progress.advance()
+    for split, data in per_split.items():
+        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(data["poses"])), np.stack(data["poses"])))
+        write_csv(out / "meta" / f"{split}.csv", ["image"] + META_POSE_FIELDS + ["visit", "boxes"] + META_CONDITION_FIELDS,
+                  data["meta"])
+    write_camera(out, camera)
+    total_pixels = max(1, int(pixel_counts.sum()))
+    write_yaml(out / "dataset.yaml", {
+        **header("segmentation", seed, size),
+        "path": ".",
+        "train": "images/train",
+        "val": "images/val",
+        "test": "images/test",
+        "masks": "masks",
+        "depth": "depth",
+        "folders": "masks/, depth/ and labels/ mirror images/: replace 'images' in an image path",
+        "names": list(C.CLASS_NAMES),
+        "nc": len(C.CLASS_NAMES),
+        "ignore_index": C.IGNORE_INDEX,
+        "palette": [list(colour) for colour in C.PALETTE],
+        "palette_order": "RGB",
+        "depth_scale": DEPTH_SCALE,
+        "depth_meaning": "uint16 = metres along the optical axis x depth_scale; 0 = invalid (sky, > 65.535 m)",
+        "box_names": BOX_NAMES,
+        "box_nc": len(BOX_NAMES),
+        "box_labels": "labels",
+        "min_visible_fraction": round(MIN_VISIBLE, 6),
+        "class_pixel_fraction": {C.CLASS_NAMES[i]: round(float(c) / total_pixels, 6) for i, c in enumerate(pixel_counts)},
+        "box_counts": {BOX_NAMES[i]: int(c) for i, c in enumerate(box_counts)},
+        "split_counts": {s: len(d["poses"]) for s, d in per_split.items()},
+        "poses": {s: f"poses/{s}.txt" for s in per_split},
+        "world": world_record(world),
+        "camera": camera_record(camera),
+    }, header="vloc synthetic dataset: segmentation + depth + boxes (vloc-data generate segmentation)")
