@@ -51,6 +51,7 @@ STATUS_COLLINEAR = "collinear"
 STATUS_AMBIGUOUS = "ambiguous_orientation"
 STATUS_PNP_FAILED = "pnp_failed"
 STATUS_BEHIND_GROUND = "behind_ground"
+STATUS_INCONSISTENT = "inconsistent"
 STATUSES = (
     STATUS_OK,
     STATUS_NO_MARKERS,
@@ -60,6 +61,7 @@ STATUSES = (
     STATUS_AMBIGUOUS,
     STATUS_PNP_FAILED,
     STATUS_BEHIND_GROUND,
+    STATUS_INCONSISTENT,
 )
 
 
@@ -370,6 +372,7 @@ class MarkerPositioner:
         ransac_threshold_px: float = 6.0,
         min_points: int = 4,
         outlier_marker_px: float = 3.0,
+        max_reprojection_px: float = 3.0,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -380,6 +383,7 @@ class MarkerPositioner:
         self.ransac_threshold_px = ransac_threshold_px
         self.min_points = max(4, min_points)
         self.outlier_marker_px = outlier_marker_px
+        self.max_reprojection_px = max_reprojection_px
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
@@ -557,27 +561,35 @@ class MarkerPositioner:
         if solved is None:
             return degenerate(STATUS_PNP_FAILED, "solvePnP found no solution")
         # A marker whose keypoints disagree with the others (an occluder fused with its border,
-        # a misread box) is dropped and the pose solved again, also below the RANSAC count.
+        # a misread box) is dropped and the pose solved again, also below the RANSAC count:
+        # each marker is checked against the pose of all the others (leave one out).
         owners = np.concatenate([np.full(1 + (0 if p.corners is None else 4), p.marker.id) for p in points])
         for _ in range(2):
             kept_ids = sorted(set(owners[inlier_mask].tolist()))
-            if len(kept_ids) < 2:
+            if len(kept_ids) < 3:
                 break
-            residual = np.linalg.norm(self._project(world, solved[0], solved[1]) - image, axis=1)
-            per_marker = {
-                i: float(np.sqrt(np.mean(residual[inlier_mask & (owners == i)] ** 2))) for i in kept_ids
-            }
-            worst = max(per_marker, key=per_marker.get)
-            others = [v for k, v in per_marker.items() if k != worst]
-            if per_marker[worst] <= max(self.outlier_marker_px, 4.0 * float(np.median(others))):
+            worst, worst_residual, worst_pose = None, 0.0, None
+            for marker_id in kept_ids:
+                others = inlier_mask & (owners != marker_id)
+                if others.sum() < self.min_points or are_collinear(world[others]):
+                    continue
+                pose = self._solve(world[others], image[others])
+                if pose is None:
+                    continue
+                held_out = inlier_mask & (owners == marker_id)
+                residual = self._reprojection_rms(world[held_out], image[held_out], pose[0], pose[1])
+                remaining = self._reprojection_rms(world[others], image[others], pose[0], pose[1])
+                # Drop only a marker that stands out against a set that agrees well without it.
+                if (
+                    residual > max(self.outlier_marker_px, 4.0 * remaining)
+                    and remaining <= 0.5 * self.outlier_marker_px
+                ):
+                    if residual > worst_residual:
+                        worst, worst_residual, worst_pose = marker_id, residual, pose
+            if worst is None:
                 break
-            trial_mask = inlier_mask & (owners != worst)
-            if trial_mask.sum() < self.min_points or are_collinear(world[trial_mask]):
-                break
-            retry = self._solve(world[trial_mask], image[trial_mask])
-            if retry is None:
-                break
-            inlier_mask, solved = trial_mask, retry
+            inlier_mask = inlier_mask & (owners != worst)
+            solved = worst_pose
             used = [i for i in used if i != worst]
             method_prefix += "drop+"
         world_in, image_in = world[inlier_mask], image[inlier_mask]
@@ -599,6 +611,16 @@ class MarkerPositioner:
             message=note,
             unknown_marker_ids=unknown,
         )
+        if error > self.max_reprojection_px:
+            estimate.status = STATUS_INCONSISTENT
+            estimate.message = "; ".join(
+                t
+                for t in (
+                    f"reprojection RMS {error:.2f} px > {self.max_reprojection_px} px: keypoints disagree",
+                    note,
+                )
+                if t
+            )
         if not self._physically_valid(world_in, rvec.reshape(3, 1), tvec.reshape(3, 1)):
             estimate.status = STATUS_BEHIND_GROUND
             estimate.message = "; ".join(

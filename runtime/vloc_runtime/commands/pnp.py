@@ -125,6 +125,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ransac-min-markers", type=int, default=5, help="use RANSAC from this many markers on (default 5)"
     )
+    parser.add_argument(
+        "--max-reprojection",
+        type=float,
+        default=3.0,
+        help="a pose whose reprojection RMS exceeds this (px) is reported as 'inconsistent' (default 3)",
+    )
 
 
 def list_frames(directory: Path) -> list[Path]:
@@ -235,6 +241,7 @@ def run(args: argparse.Namespace) -> dict:
         args.keypoints,
         ransac_min_markers=args.ransac_min_markers,
         ransac_threshold_px=args.ransac_threshold,
+        max_reprojection_px=args.max_reprojection,
     )
     pipeline = (
         PositioningPipeline(make_detector(args.model, args.score_threshold), positioner)
