@@ -201,3 +201,29 @@ def test_generated_pairs_set_validates_and_corruption_is_named(tmp_path: Path) -
     report = validate(root, progress=False)
     assert not report.ok and any(p.file == str(victim) for p in report.problems)
     assert vloc_data(["validate", str(root), "--quiet"]) == 1
+
+
+def test_cache_skips_unchanged_images_and_sees_changes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import vloc_train.data.validate as validate_module
+
+    make_segmentation_set(tmp_path)
+    calls: list[Path] = []
+    real_decode = validate_module.decode_image
+
+    def counting_decode(path, *args):
+        calls.append(Path(path))
+        return real_decode(path, *args)
+
+    monkeypatch.setattr(validate_module, "decode_image", counting_decode)
+    assert validate(tmp_path, progress=False).ok
+    assert len(calls) == 6 and (tmp_path / ".vloc_validate_cache.json").is_file()  # 3 images + 3 masks
+    calls.clear()
+    assert validate(tmp_path, progress=False).ok and calls == []
+    mask = tmp_path / "masks" / "train" / "001.png"
+    cv2.imwrite(str(mask), np.full((48, 64), 9, np.uint8))
+    report = validate(tmp_path, progress=False)
+    assert calls == [mask] and "mask values [9] outside the class list" in str(report.problems[0])
+    calls.clear()
+    assert not validate(tmp_path, progress=False, cache=False).ok and len(calls) == 6

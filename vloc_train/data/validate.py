@@ -9,6 +9,7 @@ warnings (duplicate label rows, empty splits, pairs shared between splits) do no
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 import threading
@@ -20,7 +21,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from vloc_runtime.formats import FormatError
+from vloc_runtime.formats import FormatError, atomic_write_text
 
 from vloc_train.data.formats._common import error_detail
 from vloc_train.data.formats.coco import find_coco_image, looks_like_coco, parse_coco_json
@@ -42,6 +43,8 @@ from vloc_train.data.formats.yolo import (
     read_yolo_dataset,
 )
 
+CACHE_NAME = ".vloc_validate_cache.json"
+CACHE_VERSION = 1
 # A folder's dataset description goes by one of these names (ultralytics uses data.yaml).
 DATASET_YAML_NAMES = ("dataset", "data")
 # Below this many files a progress bar is more noise than help.
@@ -127,22 +130,92 @@ def _display(problem: Problem) -> str:
 
 
 class _ImageChecks:
-    """Decodes each image once per run (a set may reference an image many times)."""
+    """Decodes each image once per run, and remembers good images across runs.
 
-    def __init__(self) -> None:
+    The persistent cache (``.vloc_validate_cache.json`` in the dataset folder) maps an
+    image's path to its size, modification time and shape (and, for masks, the values it
+    holds); an image whose size or mtime changed is decoded again. Only good results are
+    kept, so a broken file is re-examined every time.
+    """
+
+    def __init__(self, cache_file: Path | None = None) -> None:
         self._results: dict[Path, tuple[tuple[int, ...] | None, str | None]] = {}
         self._lock = threading.Lock()
+        self._cache_file = cache_file
+        self._stored: dict[str, list] = {}
+        self._dirty = False
+        if cache_file is not None and cache_file.is_file():
+            try:
+                data = json.loads(cache_file.read_text())
+                if data.get("version") == CACHE_VERSION and isinstance(data.get("images"), dict):
+                    self._stored = data["images"]
+            except (OSError, ValueError):
+                self._stored = {}
+
+    def _cached(self, path: Path, want_values: bool) -> tuple[os.stat_result | None, list | None]:
+        try:
+            stat = path.stat()
+        except OSError:
+            return None, None
+        entry = self._stored.get(str(path))
+        if (
+            entry
+            and entry[0] == stat.st_size
+            and entry[1] == stat.st_mtime_ns
+            and (not want_values or entry[3] is not None)
+        ):
+            return stat, entry
+        return stat, None
+
+    def _remember(
+        self, path: Path, stat: os.stat_result | None, shape: tuple[int, ...], values: list[int] | None
+    ) -> None:
+        if stat is None or self._cache_file is None:
+            return
+        with self._lock:
+            self._stored[str(path)] = [stat.st_size, stat.st_mtime_ns, list(shape), values]
+            self._dirty = True
 
     def check(self, path: Path) -> tuple[tuple[int, ...] | None, str | None]:
         """(shape, None) for a good image, (None, reason) for a bad one."""
         with self._lock:
             if path in self._results:
                 return self._results[path]
-        image, problem = decode_image(path, cv2.IMREAD_UNCHANGED)
-        result = (image.shape if image is not None else None, problem)
+        stat, entry = self._cached(path, want_values=False)
+        if entry is not None:
+            result: tuple[tuple[int, ...] | None, str | None] = (tuple(entry[2]), None)
+        else:
+            image, problem = decode_image(path, cv2.IMREAD_UNCHANGED)
+            result = (image.shape if image is not None else None, problem)
+            if image is not None:
+                self._remember(path, stat, image.shape, None)
         with self._lock:
             self._results[path] = result
         return result
+
+    def mask_values(self, path: Path) -> tuple[tuple[int, ...] | None, np.ndarray | None, str | None]:
+        """(shape, distinct values, None) of a single-channel mask, or (shape, None, reason)."""
+        stat, entry = self._cached(path, want_values=True)
+        if entry is not None:
+            return tuple(entry[2]), np.asarray(entry[3], dtype=np.int64), None
+        mask, problem = decode_image(path, cv2.IMREAD_UNCHANGED)
+        if problem:
+            return None, None, problem
+        if mask.ndim != 2:
+            return mask.shape, None, f"mask has {mask.shape[2]} channels; expected one channel of class ids"
+        values = np.flatnonzero(np.bincount(mask.ravel(), minlength=1))
+        self._remember(path, stat, mask.shape, values.tolist())
+        return mask.shape, values, None
+
+    def save(self) -> None:
+        if self._cache_file is None or not self._dirty:
+            return
+        try:
+            atomic_write_text(
+                self._cache_file, json.dumps({"version": CACHE_VERSION, "images": self._stored})
+            )
+        except OSError:
+            pass  # a read-only dataset folder simply goes without a cache
 
 
 def _run(jobs: list[Callable[[], list[Problem]]], description: str, progress: bool) -> list[Problem]:
@@ -339,19 +412,10 @@ def validate_segmentation(
             if not mask_path.is_file():
                 found.append(Problem(str(mask_path), None, f"missing mask for image {image.name}"))
             else:
-                mask, reason = decode_image(mask_path, cv2.IMREAD_UNCHANGED)
+                mask_shape, values, reason = images.mask_values(mask_path)
                 if reason:
                     found.append(Problem(str(mask_path), None, reason))
-                elif mask.ndim != 2:
-                    found.append(
-                        Problem(
-                            str(mask_path),
-                            None,
-                            f"mask has {mask.shape[2]} channels; expected one channel of class ids",
-                        )
-                    )
                 else:
-                    values = np.flatnonzero(np.bincount(mask.ravel(), minlength=1))
                     bad = values[~allowed[values]]
                     if len(bad):
                         found.append(
@@ -361,12 +425,12 @@ def validate_segmentation(
                                 f"mask values {bad[:10].tolist()} outside the class list (allowed {allowed_text})",
                             )
                         )
-                    if shape is not None and shape[:2] != mask.shape[:2]:
+                    if shape is not None and shape[:2] != mask_shape[:2]:
                         found.append(
                             Problem(
                                 str(mask_path),
                                 None,
-                                f"mask is {mask.shape[1]}x{mask.shape[0]} but image {image.name} is {shape[1]}x{shape[0]}",
+                                f"mask is {mask_shape[1]}x{mask_shape[0]} but image {image.name} is {shape[1]}x{shape[0]}",
                             )
                         )
             depth_path = dataset.depth_path_for(image)
@@ -569,12 +633,21 @@ def detect_targets(path: Path) -> list[tuple[str, Path]]:
 
 
 def validate(
-    path: str | os.PathLike, progress: bool = True, image_dirs: list[str | os.PathLike] | None = None
+    path: str | os.PathLike,
+    progress: bool = True,
+    image_dirs: list[str | os.PathLike] | None = None,
+    cache: bool = True,
 ) -> ValidationReport:
-    """Validate the dataset at ``path`` (see the module doc); never raises for bad data."""
+    """Validate the dataset at ``path`` (see the module doc); never raises for bad data.
+
+    With ``cache``, images found good are remembered in ``.vloc_validate_cache.json`` in
+    the dataset folder (by size and mtime), so validating again before each training
+    run decodes only what changed.
+    """
     path = Path(path)
     report = ValidationReport(path)
-    images = _ImageChecks()
+    cache_dir = path if path.is_dir() else path.parent
+    images = _ImageChecks(cache_dir.resolve() / CACHE_NAME if cache and cache_dir.is_dir() else None)
     extra_dirs = [Path(d) for d in image_dirs or []]
     try:
         targets = detect_targets(path)
@@ -620,12 +693,13 @@ def validate(
                         "warning",
                     )
                 )
+    images.save()
     return report
 
 
-def require_valid(path: str | os.PathLike, progress: bool = True) -> ValidationReport:
+def require_valid(path: str | os.PathLike, progress: bool = True, cache: bool = True) -> ValidationReport:
     """Validate and raise :class:`DatasetValidationError` (carrying the whole report) on any error."""
-    report = validate(path, progress)
+    report = validate(path, progress, cache=cache)
     if not report.ok:
         first = report.problems[0]
         raise DatasetValidationError(first.file, f"{first.message}\n{report.format_report()}", first.line)

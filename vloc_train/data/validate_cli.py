@@ -42,12 +42,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--strict", action="store_true", help="treat warnings as errors")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="decode every image even if .vloc_validate_cache.json says it was good and unchanged",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     if not args.path.exists():
         raise FileNotFoundError(f"{args.path}: no such file or folder")
-    report = validate(args.path, progress=not args.quiet, image_dirs=args.images)
+    report = validate(args.path, progress=not args.quiet, image_dirs=args.images, cache=not args.no_cache)
     print(report.format_report(args.max_lines))
     if args.json is not None:
         atomic_write_text(args.json, json.dumps(report.to_dict(), indent=2) + "\n")
