@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vloc_runtime.model import OnnxModel, load_onnx
 from vloc_runtime.subcommands import CommandError
 
 TASK = "segment"
@@ -127,11 +128,14 @@ class SegmentationResult:
 class Segmenter:
     """Image -> semantic image (+ boxes), split into preprocess / infer / postprocess for ``vloc-bench``."""
 
-    def __init__(self, model_path: str | Path, conf_threshold: float | None = None, iou_threshold: float | None = None,
+    def __init__(self, model_path: str | Path | OnnxModel, conf_threshold: float | None = None, iou_threshold: float | None = None,
                  soft_nms: bool | None = None, providers: list[str] | None = None):
-        from vloc_runtime.model import load_onnx
-
-        self.model = load_onnx(model_path, TASK, providers)
+        if isinstance(model_path, OnnxModel):
+            if model_path.task != TASK:
+                raise CommandError(f"{model_path.path}: a '{model_path.task}' model, but this pipeline needs a '{TASK}' model")
+            self.model = model_path
+        else:
+            self.model = load_onnx(model_path, TASK, providers)
         meta: dict[str, Any] = self.model.metadata
         self.input_size = self.model.input_size
         self.class_names = [str(n) for n in meta.get("class_names", [])]

@@ -102,11 +102,14 @@ class SegmentationModule(VlocModule):
         input_size: [height, width] of the network (must match the datamodule).
         conf_threshold / iou_threshold / nms (soft | standard) / soft_nms_sigma: detection post-processing.
         export_seg_output: logits | class_ids, the segmentation output of the ONNX file.
+        bn_momentum: override YOLO's slow BatchNorm momentum (0.03); short CPU runs need ~0.1 so the
+            running statistics used in validation keep up with the weights.
     """
 
     task = "segment"
     monitor = "val/miou"
     monitor_mode = "max"
+    runtime_pipeline = "vloc_runtime.segmentation:Segmenter"
 
     def __init__(
         self,
@@ -136,6 +139,7 @@ class SegmentationModule(VlocModule):
         nms: str = "soft",
         soft_nms_sigma: float = 0.5,
         export_seg_output: str = "logits",
+        bn_momentum: float | None = None,
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -164,6 +168,10 @@ class SegmentationModule(VlocModule):
         hp = self.hparams
         self.network = YoloV5MultiTask(int(hp.seg_classes), int(hp.det_classes), hp.scale, hp.head, hp.head_channels,
                                        aux_head=hp.head == "psp" and hp.aux_weight > 0, output_stride=hp.output_stride)
+        if hp.bn_momentum is not None:
+            for module in self.network.modules():
+                if isinstance(module, nn.BatchNorm2d):
+                    module.momentum = float(hp.bn_momentum)
         if hp.seg_classes > 0:
             self.seg_loss = SegmentationLoss(hp.ignore_index if hp.ignore_index is not None else -100, hp.aux_weight)
         if hp.det_classes > 0:

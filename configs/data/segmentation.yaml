@@ -1,0 +1,24 @@
+# The synthetic world's segmentation set (masks, depth, object boxes, poses); rendered into
+# data_dir on first use. size small: 120 images 320x240; paper: 1000 images 640x480 (split 7:1:2).
+_target_: vloc_train.data.segmentation_datamodule.SegmentationDataModule
+data_dir: ${paths.data_dir}/segmentation_small
+# [height, width], multiples of 32; images are stretched to it (as the runtime does).
+image_size: [256, 320]
+batch_size: 8
+eval_batch_size: 16
+num_workers: 0
+# boxes for the multi-task / detection rows
+with_boxes: true
+with_masks: true
+augment: true
+cache_images: true
+val_fraction: 0.2
+test_fraction: 0.2
+split_seed: 0
+max_images: null
+generate_if_missing: true
+preset: segmentation
+generate_seed: 0
+generate_size: small
+validate: true
+seed: ${seed}

@@ -1,0 +1,31 @@
+# @package _global_
+# Detection-only YOLOv5n sized for a 2-core CPU (synthetic segmentation set, small, 192x256).
+#   vloc-train experiment=yolov5n_cpu
+defaults:
+  - override /task: segment
+  - override /model: yolov5n
+  - override /data: segmentation
+
+seed: 0
+tags: [yolov5n, detection, cpu]
+
+task:
+  monitor: val/map50_95
+
+data:
+  data_dir: ${paths.data_dir}/segmentation_small
+  generate_size: small
+  image_size: [192, 256]
+  batch_size: 8
+  with_masks: false
+
+model:
+  optimizer: adamw
+  lr: 0.002
+  momentum: 0.9
+  warmup_epochs: 1
+  bn_momentum: 0.1
+
+trainer:
+  max_epochs: 25
+  num_sanity_val_steps: 0

@@ -1,0 +1,29 @@
+# @package _global_
+# Seed 003 Table II row yolov5s_psp sized for a 2-core CPU: synthetic segmentation set (small,
+# 120 images 320x240) at 192x256, AdamW, 25 epochs, faster BatchNorm statistics.
+#   vloc-train experiment=yolov5s_psp_cpu
+defaults:
+  - override /task: segment
+  - override /model: yolov5s_psp
+  - override /data: segmentation
+
+seed: 0
+tags: [seed003, table2, yolov5s_psp, cpu]
+
+data:
+  data_dir: ${paths.data_dir}/segmentation_small
+  generate_size: small
+  image_size: [192, 256]
+  batch_size: 8
+
+model:
+  optimizer: adamw
+  lr: 0.002
+  momentum: 0.9
+  weight_decay: 0.0005
+  warmup_epochs: 1
+  bn_momentum: 0.1
+
+trainer:
+  max_epochs: 25
+  num_sanity_val_steps: 0
