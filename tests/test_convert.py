@@ -53,6 +53,7 @@ def assert_same_labels(first: Path, second: Path) -> None:
 
 def test_yolo_voc_round_trip_keeps_boxes_and_keypoints(tmp_path: Path) -> None:
     source = make_yolo_pose_set(tmp_path / "yolo")
+    (tmp_path / "yolo" / "labels" / "val" / "0001.txt").write_text("")  # an image without objects
     yolo_to_voc(source, tmp_path / "voc")
     assert validate(tmp_path / "voc", progress=False).ok
     assert (tmp_path / "voc" / "classes.txt").read_text().split() == ["m0", "m1", "m2"]
@@ -81,6 +82,8 @@ def test_yolo_coco_round_trip_and_pycocotools(tmp_path: Path) -> None:
     evaluator.evaluate(), evaluator.accumulate()
     evaluator.summarize()
     assert evaluator.stats[0] == pytest.approx(1.0)
+    (tmp_path / "yolo" / "labels" / "val" / "0001.txt").write_text("")  # an image without objects
+    yolo_to_coco(source, tmp_path / "coco")
     coco_to_yolo([tmp_path / "coco" / "train.json", tmp_path / "coco" / "val.json"], tmp_path / "back")
     assert validate(tmp_path / "back", progress=False).ok
     assert_same_labels(source, tmp_path / "back" / "dataset.yaml")

@@ -206,7 +206,8 @@ def voc_to_yolo(
             target = out_dir / "images" / split / image_path.name
             _place_image(image_path, target, copy_images)
             write_yolo_labels(
-                label_path_for(target), np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
+                label_path_for(target),
+                np.asarray(rows, dtype=np.float64).reshape(len(rows), 5 + 3 * keypoint_count),
             )
             summary.add("images")
             summary.add("objects", len(rows))
@@ -373,7 +374,8 @@ def coco_to_yolo(
             target = out_dir / "images" / target_split / relative
             _place_image(source, target, copy_images)
             write_yolo_labels(
-                label_path_for(target), np.asarray(rows, dtype=np.float64).reshape(len(rows), -1)
+                label_path_for(target),
+                np.asarray(rows, dtype=np.float64).reshape(len(rows), 5 + 3 * keypoint_count),
             )
             summary.add("images")
             summary.add("objects", len(rows))
