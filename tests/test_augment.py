@@ -113,6 +113,26 @@ def test_detect_output_is_always_valid_yolo(tmp_path: Path) -> None:
     assert saw_unlabelled  # some corners left the image and were marked v = 0
 
 
+def test_images_without_objects() -> None:
+    image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    empty = np.zeros((0, 20), np.float32)
+    out, rows = DetectAugment(seed=0)(image, empty, (5, 3))
+    assert out.shape == image.shape and rows.shape == (0, 20)
+    canvas, rows = mosaic(
+        [image] * 4,
+        [empty, marker_rows([(40, 30, 80, 60)]), empty, empty],
+        128,
+        np.random.default_rng(0),
+        (5, 3),
+    )
+    assert canvas.shape == (128, 128, 3) and rows.shape[1] == 20
+    boxes_only = [np.array([[0, 0.5, 0.5, 0.4, 0.4]], np.float32)] * 4
+    canvas, rows = mosaic([image] * 4, boxes_only, 128, np.random.default_rng(0))
+    assert rows.shape[1] == 5 and len(rows) >= 1
+    _, rows = DetectAugment(seed=0)(image, boxes_only[0])
+    assert rows.shape == (1, 5)
+
+
 def test_detect_is_deterministic_from_seed() -> None:
     image = np.random.default_rng(1).integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8)
     labels = marker_rows([(40, 30, 80, 60)])

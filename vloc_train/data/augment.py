@@ -124,11 +124,11 @@ def yolo_to_pixels(
     labels: np.ndarray, width: int, height: int, kpt_shape: Sequence[int] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(classes (N,), boxes (N, 4) as x0 y0 x1 y1 px, keypoints (N, K, D) px) from YOLO rows."""
-    labels = np.asarray(labels, dtype=np.float64).reshape(len(labels), -1)
+    count, dim = (int(kpt_shape[0]), int(kpt_shape[1])) if kpt_shape else (0, 2)
+    labels = np.asarray(labels, dtype=np.float64).reshape(len(labels), 5 + count * dim)
     classes = labels[:, 0].copy()
     cx, cy, w, h = (labels[:, 1] * width, labels[:, 2] * height, labels[:, 3] * width, labels[:, 4] * height)
     boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
-    count, dim = (int(kpt_shape[0]), int(kpt_shape[1])) if kpt_shape else (0, 2)
     keypoints = labels[:, 5 : 5 + count * dim].reshape(len(labels), count, dim).copy()
     keypoints[..., 0] *= width
     keypoints[..., 1] *= height
@@ -148,7 +148,11 @@ def pixels_to_yolo(
         points[..., 0] /= width
         points[..., 1] /= height
     rows = np.concatenate(
-        [np.stack([classes, cx, cy, w, h], axis=1), points.reshape(len(classes), -1)], axis=1
+        [
+            np.stack([classes, cx, cy, w, h], axis=1),
+            points.reshape(len(classes), points.shape[1] * points.shape[2]),
+        ],
+        axis=1,
     )
     return rows.astype(np.float32)
 
@@ -415,7 +419,7 @@ def mosaic(
     classes = np.concatenate(all_classes)
     boxes = np.concatenate(all_boxes).reshape(-1, 4)
     count, dim = (int(kpt_shape[0]), int(kpt_shape[1])) if kpt_shape else (0, 2)
-    keypoints = np.concatenate(all_keypoints).reshape(-1, count, dim)
+    keypoints = np.concatenate(all_keypoints).reshape(len(classes), count, dim)
     return canvas, pixels_to_yolo(classes, boxes, keypoints, size, size)
 
 
