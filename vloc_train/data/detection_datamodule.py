@@ -236,6 +236,7 @@ class DetectionDataModule(L.LightningDataModule):
         cache: keep resized training images in RAM (shared by forked workers).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
         max_images: use only the first N images of each split (quick runs and tests).
+        generate_if_missing: render the synthetic world's ``preset`` into the YAML's folder first.
     """
 
     def __init__(
@@ -247,7 +248,7 @@ class DetectionDataModule(L.LightningDataModule):
         num_workers: int = 2,
         mosaic: float = 1.0,
         close_mosaic: int = 10,
-        scale: float = 0.5,
+        random_scale: float = 0.5,
         translate: float = 0.1,
         hsv_h: float = 0.015,
         hsv_s: float = 0.7,
@@ -258,6 +259,10 @@ class DetectionDataModule(L.LightningDataModule):
         validate: bool = True,
         max_images: int | None = None,
         seed: int = 0,
+        generate_if_missing: bool = False,
+        preset: str = "markers",
+        generate_seed: int = 0,
+        generate_size: str = "small",
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -280,7 +285,7 @@ class DetectionDataModule(L.LightningDataModule):
         labels = [dataset.labels(image)[:, :5] for image in images]
         hp = self.hparams
         return DetectionDataset(
-            images, labels, self.imgsz, augment=augment, mosaic=hp.mosaic, degrees_scale=hp.scale, translate=hp.translate,
+            images, labels, self.imgsz, augment=augment, mosaic=hp.mosaic, degrees_scale=hp.random_scale, translate=hp.translate,
             hsv=(hp.hsv_h, hp.hsv_s, hp.hsv_v), fliplr=hp.fliplr, flipud=hp.flipud, cache=hp.cache and augment, seed=hp.seed,
         )  # fmt: skip
 
@@ -288,6 +293,11 @@ class DetectionDataModule(L.LightningDataModule):
         if self.datasets:
             return
         yaml_path = Path(self.hparams.dataset_yaml)
+        if not yaml_path.exists() and self.hparams.generate_if_missing:
+            from vloc_train.data.synth import generate
+
+            log.info("rendering the synthetic %s set into %s", self.hparams.preset, yaml_path.parent)
+            generate(self.hparams.preset, yaml_path.parent, seed=self.hparams.generate_seed, size=self.hparams.generate_size)
         if not yaml_path.exists():
             raise CommandError(f"dataset YAML {yaml_path} not found; generate it with `vloc-data generate markers --out {yaml_path.parent}`")
         if self.hparams.validate:

@@ -29,6 +29,7 @@ from torch import nn
 from vloc_runtime.detection import LetterboxInfo, unletterbox_boxes
 from vloc_runtime.subcommands import CommandError
 
+from vloc_train.data.detection_datamodule import round_image_size
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.detection import DetectionLoss
 from vloc_train.losses.iou import wiou_momentum
@@ -79,8 +80,8 @@ class DetectionModule(VlocModule):
     ):
         super().__init__()
         self.save_hyperparameters()
-        if imgsz % 32:
-            raise CommandError(f"model.imgsz {imgsz} is not a multiple of the largest stride 32; use {math.ceil(imgsz / 32) * 32}")
+        # Same rule as the datamodule: round up to a multiple of the largest stride, with a warning.
+        self.hparams.imgsz = round_image_size(imgsz)
         self.model = build_yolov8(num_classes, scale, head, structure, reg_max)
         self.criterion = DetectionLoss(
             num_classes, self.model.strides, reg_max, box_loss, box_gain, cls_gain, dfl_gain,
@@ -109,7 +110,9 @@ class DetectionModule(VlocModule):
         if datamodule.imgsz != self.hparams.imgsz:
             raise CommandError(f"data.imgsz {datamodule.imgsz} differs from model.imgsz {self.hparams.imgsz}; set both (the experiment does)")
         if not self.hparams.class_names:
+            # Stored in hparams so checkpoints (and so exports) carry the dataset's names.
             self.class_names = list(datamodule.names)
+            self.hparams.class_names = list(datamodule.names)
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):

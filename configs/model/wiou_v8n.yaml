@@ -1,0 +1,36 @@
+# WIoU-v8n (seed 002 Table 6): YOLOv8n with the Wise-IoU v3 box loss (alpha 1.9, delta 3).
+# Every variant is these three choices: head (detect | gdetect), structure (full | trim), box_loss.
+_target_: vloc_train.lit.detect.DetectionModule
+num_classes: 13
+# null: taken from the dataset YAML at setup (and stored in checkpoints / ONNX metadata)
+class_names: null
+scale: n
+head: detect
+structure: full
+reg_max: 16
+imgsz: ${oc.select:data.imgsz,640}
+# ciou | giou | diou | iou | wiou_v1 | wiou_v2 | wiou_v3
+box_loss: wiou_v3
+wiou_alpha: 1.9
+wiou_delta: 3.0
+# null: the Wise-IoU paper's 1 - 0.05^(1 / (batches per epoch x epochs))
+wiou_momentum: null
+box_gain: 7.5
+cls_gain: 0.5
+dfl_gain: 1.5
+# SGD (Nesterov), seed 002 / ultralytics defaults
+lr0: 0.01
+lrf: 0.01
+momentum: 0.937
+weight_decay: 0.0005
+warmup_epochs: 3.0
+warmup_momentum: 0.8
+warmup_bias_lr: 0.1
+gradient_clip_norm: 10.0
+# validation scores every box above 0.001 (COCO practice); deployment uses conf_threshold
+val_conf_threshold: 0.001
+conf_threshold: 0.25
+iou_threshold: 0.7
+max_detections: 300
+soft_nms: false
+soft_nms_sigma: 0.5
