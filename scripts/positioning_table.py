@@ -33,6 +33,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from vloc_runtime.commands.pnp import json_safe
 from vloc_runtime.formats import (
     Trajectory,
     atomic_write_text,
@@ -242,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     text = markdown(result)
     atomic_write_text(args.out / "table.md", text)
-    atomic_write_text(args.out / "table.json", json.dumps(result, indent=2) + "\n")
+    atomic_write_text(args.out / "table.json", json.dumps(json_safe(result), indent=2) + "\n")
     print(text)
     return 0
 

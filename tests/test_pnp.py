@@ -351,3 +351,39 @@ def test_camera_centre_is_minus_r_transpose_t() -> None:
         float(np.linalg.norm(rotation.T @ (camera_centre(rvec, tvec) * 0 - tvec))),
         float(np.linalg.norm(tvec)),
     )
+
+
+@pytest.fixture(scope="session")
+def markers_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The synthetic world's markers set (small, seed 0): the repo's copy if present, else rendered (~1 min)."""
+    existing = Path(__file__).resolve().parents[1] / "datasets" / "markers_small"
+    if (existing / "dataset.yaml").is_file():
+        return existing
+    from vloc_train.data.synth import generate
+
+    return generate("markers", tmp_path_factory.mktemp("markers"), seed=0, size="small")
+
+
+@pytest.mark.slow
+def test_oracle_rows_on_the_synthetic_markers_test_split(markers_dataset: Path) -> None:
+    """Ground-truth corners are exact; refined corners inside ground-truth boxes beat box centres."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from positioning_table import run_rows
+
+    result = run_rows(markers_dataset, "test", {})
+    rows = result["rows"]
+    corners, refined, centres = (
+        rows["oracle corners"],
+        rows["oracle boxes / refined"],
+        rows["oracle boxes / box-centre"],
+    )
+    assert corners["err_3d_cm"] < 0.05 and corners["localised_share"] > 0.7
+    assert (
+        refined["err_3d_cm"] < centres["err_3d_cm"]
+        and refined["localised_share"] >= centres["localised_share"]
+    )
+    for axis in "xyz":
+        assert refined[f"err_{axis}_cm"] < 3.0
+    assert set(refined["by_tilt_deg"]) == {"45", "60", "90"}

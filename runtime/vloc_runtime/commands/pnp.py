@@ -294,14 +294,25 @@ def run(args: argparse.Namespace) -> dict:
             [e.position if e.ok else None for e in estimates], truth.positions, groups
         )
         summary.update(report)
-        atomic_write_text(args.out / "metrics.json", json.dumps(summary, indent=2) + "\n")
+        atomic_write_text(args.out / "metrics.json", json.dumps(json_safe(summary), indent=2) + "\n")
         print(
             f"localised {report['localised']}/{report['frames']}; mean abs error X {report['err_x_cm']:.2f} cm, "
             f"Y {report['err_y_cm']:.2f} cm, Z {report['err_z_cm']:.2f} cm, 3D {report['err_3d_cm']:.2f} cm",
             file=sys.stderr,
         )
-    print(json.dumps(summary, indent=2))
+    print(json.dumps(json_safe(summary), indent=2))
     return 0
+
+
+def json_safe(value):
+    """NaN / inf (no pose, no error) as JSON null, so every reader can parse the file."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item) for item in value]
+    return value
 
 
 def _poses_csv(images: list[Path], estimates: list[PoseEstimate], truth: Trajectory | None) -> str:
