@@ -227,3 +227,64 @@ def test_cache_skips_unchanged_images_and_sees_changes(
     assert calls == [mask] and "mask values [9] outside the class list" in str(report.problems[0])
     calls.clear()
     assert not validate(tmp_path, progress=False, cache=False).ok and len(calls) == 6
+
+
+def test_camera_poses_and_markers_beside_a_dataset(tmp_path: Path) -> None:
+    from vloc_runtime.formats import (
+        CameraModel,
+        Marker,
+        Trajectory,
+        write_camera_yaml,
+        write_markers_csv,
+        write_tum,
+    )
+
+    yaml_path = make_yolo_pose_set(tmp_path)
+    write_camera_yaml(tmp_path / "camera.yaml", CameraModel.from_intrinsics(50, 50, 32, 24, 64, 48))
+    write_markers_csv(tmp_path / "markers.csv", [Marker(0, 1.0, 2.0, 0.0, 0.5, 0.0)])
+    identity = np.tile(np.eye(4), (3, 1, 1))
+    write_tum(tmp_path / "poses" / "train.txt", Trajectory.from_matrices(range(3), identity))
+    write_tum(tmp_path / "poses" / "val.txt", Trajectory.from_matrices(range(2), identity[:2]))
+    report = validate(yaml_path, progress=False)
+    assert [str(p) for p in report.problems] == [
+        f"{tmp_path / 'poses' / 'val.txt'}: error: 2 poses for 3 images; expected one pose per image"
+    ]
+    assert report.counts["poses"] == 5
+    cv2.imwrite(str(tmp_path / "images" / "val" / "0001.png"), noise_image(3, 40, 64))
+    (tmp_path / "markers.csv").write_text("id,x,y,z,size_m,yaw_deg\n0,1,2,0,-1,0\n")
+    text = "\n".join(_messages(validate(yaml_path, progress=False)))
+    assert "camera.yaml: error: 1 image(s) differ from the camera's 64x48, e.g. 0001.png is 64x40" in text
+    assert "markers.csv:2: error: field size_m: -1 must be positive" in text
+
+
+def test_flight_sequences(tmp_path: Path) -> None:
+    from vloc_runtime.formats import Trajectory, write_tum
+
+    for name, frames, poses in (("loop/learning", 3, 3), ("loop/localization", 2, 3)):
+        folder = tmp_path / name
+        (folder / "images").mkdir(parents=True)
+        for index in range(frames):
+            cv2.imwrite(str(folder / "images" / f"{index:06d}.png"), noise_image(index))
+        write_tum(
+            folder / "poses.txt", Trajectory.from_matrices(range(poses), np.tile(np.eye(4), (poses, 1, 1)))
+        )
+    (tmp_path / "dataset.yaml").write_text("preset: flight\n")
+    truncate(tmp_path / "loop" / "learning" / "images" / "000001.png")
+    report = validate(tmp_path, progress=False)
+    assert report.kinds == ["sequence"] and report.counts["images"] == 5
+    text = "\n".join(_messages(report))
+    assert "loop/localization/poses.txt: error: 3 poses for 2 images" in text
+    assert "loop/learning/images/000001.png: error: truncated PNG" in text
+    assert len(report.problems) == 2
+
+
+def test_unsplit_yolo_set_is_split_all(tmp_path: Path) -> None:
+    (tmp_path / "images").mkdir()
+    cv2.imwrite(str(tmp_path / "images" / "a.png"), noise_image(0))
+    (tmp_path / "labels").mkdir()
+    (tmp_path / "labels" / "a.txt").write_text("1 0.5 0.5 0.2 0.2\n")
+    (tmp_path / "dataset.yaml").write_text(
+        "names: [car, person]\nstatic_classes: [car]\ndynamic_classes: [person]\n"
+    )
+    report = validate(tmp_path, progress=False)
+    assert report.ok and report.kinds == ["yolo"] and report.counts["labels"] == 1

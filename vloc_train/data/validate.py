@@ -21,7 +21,7 @@ from typing import Any
 
 import cv2
 import numpy as np
-from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.formats import FormatError, atomic_write_text, read_camera_yaml, read_markers_csv, read_tum
 
 from vloc_train.data.formats._common import error_detail
 from vloc_train.data.formats.coco import find_coco_image, looks_like_coco, parse_coco_json
@@ -324,10 +324,10 @@ def validate_yolo(
     yaml_path: Path, report: ValidationReport, images: _ImageChecks, progress: bool = True
 ) -> None:
     dataset: YoloDataset = read_yolo_dataset(yaml_path)
-    for split in SPLITS:
-        if split not in dataset.splits:
-            continue
+    images_by_split: dict[str, list[Path]] = {}
+    for split in dataset.splits:
         split_images = dataset.images(split)
+        images_by_split[split] = split_images
         if not split_images:
             missing = [str(s) for s in dataset.splits[split] if not s.exists()]
             message = f"split {split!r} has no images" + (
@@ -373,6 +373,7 @@ def validate_yolo(
             if source.is_dir() and "images" in source.parts:
                 for orphan in _orphans(label_path_for(source / "x.png").parent, expected, (".txt",)):
                     report.add(Problem(str(orphan), None, "label file without an image"))
+    validate_side_files(dataset.root, images_by_split, report, images)
 
 
 # --------------------------------------------------------------------------- segmentation
@@ -387,10 +388,10 @@ def validate_segmentation(
     allowed_text = f"0..{dataset.nc - 1}" + (
         f" or ignore_index {dataset.ignore_index}" if dataset.ignore_index is not None else ""
     )
-    for split in SPLITS:
-        if split not in dataset.splits:
-            continue
+    images_by_split: dict[str, list[Path]] = {}
+    for split in dataset.splits:
         split_images = dataset.images(split)
+        images_by_split[split] = split_images
         if not split_images:
             report.add(
                 Problem(
@@ -466,6 +467,93 @@ def validate_segmentation(
             if source.is_dir() and "images" in source.parts:
                 for orphan in _orphans(dataset.mask_path_for(source / "x.png").parent, expected, (".png",)):
                     report.add(Problem(str(orphan), None, "mask without an image"))
+    validate_side_files(dataset.root, images_by_split, report, images)
+
+
+# --------------------------------------------------------------------------- side files, sequences
+def validate_side_files(
+    root: Path, images_by_split: dict[str, list[Path]], report: ValidationReport, images: _ImageChecks
+) -> None:
+    """``camera.yaml``, ``markers.csv`` and ``poses/<split>.txt`` beside a dataset, when present.
+
+    PnP needs all three to agree with the images: the camera size with every image's size,
+    and one TUM pose per image in sorted file-name order (frame index as timestamp).
+    """
+    camera_path = root / "camera.yaml"
+    if camera_path.is_file():
+        try:
+            camera = read_camera_yaml(camera_path)
+        except FormatError as error:
+            report.add(Problem.from_error(error))
+        else:
+            wrong = [
+                (image, shape)
+                for split_images in images_by_split.values()
+                for image in split_images
+                for shape, _ in [images.check(image)]
+                if shape is not None and shape[:2] != (camera.image_height, camera.image_width)
+            ]
+            if wrong:
+                image, shape = wrong[0]
+                message = (f"{len(wrong)} image(s) differ from the camera's {camera.image_width}x{camera.image_height}, "
+                           f"e.g. {image.name} is {shape[1]}x{shape[0]}")  # fmt: skip
+                report.add(Problem(str(camera_path), None, message))
+    markers_path = root / "markers.csv"
+    if markers_path.is_file():
+        try:
+            read_markers_csv(markers_path)
+        except FormatError as error:
+            report.add(Problem.from_error(error))
+    for split, split_images in images_by_split.items():
+        poses_path = root / "poses" / f"{split}.txt"
+        if poses_path.is_file():
+            _check_poses(poses_path, len(split_images), report)
+
+
+def _check_poses(poses_path: Path, image_count: int, report: ValidationReport) -> None:
+    try:
+        trajectory = read_tum(poses_path)
+    except FormatError as error:
+        report.add(Problem.from_error(error))
+        return
+    report.count("poses", len(trajectory))
+    if len(trajectory) != image_count:
+        report.add(
+            Problem(
+                str(poses_path),
+                None,
+                f"{len(trajectory)} poses for {image_count} images; expected one pose per image",
+            )
+        )
+
+
+def find_sequences(path: Path, max_depth: int = 3) -> list[Path]:
+    """Folders holding ``images/`` and ``poses.txt`` (flight passes), up to ``max_depth`` below ``path``."""
+    found = []
+    for depth in range(max_depth + 1):
+        for poses in sorted(path.glob("/".join(["*"] * depth + ["poses.txt"]))):
+            if (poses.parent / "images").is_dir():
+                found.append(poses.parent)
+    return found
+
+
+def validate_sequence(
+    folder: Path, report: ValidationReport, images: _ImageChecks, progress: bool = True
+) -> list[Path]:
+    """An image sequence with TUM poses: every image decodes, one pose per image."""
+    sequence = sorted(p for p in (folder / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    report.count("images", len(sequence))
+    if not sequence:
+        report.add(Problem(str(folder / "images"), None, "no images in the sequence"))
+    _check_poses(folder / "poses.txt", len(sequence), report)
+
+    def check(image: Path) -> list[Problem]:
+        _, reason = images.check(image)
+        return [Problem(str(image), None, reason)] if reason else []
+
+    for problem in _run([lambda i=i: check(i) for i in sequence], f"checking {folder.name}", progress):
+        report.add(problem)
+    return sequence
 
 
 # --------------------------------------------------------------------------- COCO / VOC
@@ -575,7 +663,9 @@ def validate_voc(
 def _dataset_yaml_kind(path: Path) -> str | None:
     """'segmentation' or 'yolo' for a dataset YAML; None for other YAML (generation parameters)."""
     data = load_yaml_mapping(path)
-    if "names" not in data or not any(split in data for split in SPLITS):
+    if "names" not in data or not (
+        any(split in data for split in SPLITS) or (path.parent / "images").is_dir()
+    ):
         return None
     return "segmentation" if looks_like_segmentation_yaml(data) else "yolo"
 
@@ -624,10 +714,13 @@ def detect_targets(path: Path) -> list[tuple[str, Path]]:
         if folder.is_dir() and is_voc_folder(folder) and not (folder == path and targets):
             targets.append(("voc", path if folder.name == "Annotations" else folder))
             break
+    if not any(kind in ("yolo", "segmentation") for kind, _ in targets):
+        targets += [("sequence", folder) for folder in find_sequences(path)]
     if not targets:
         raise FormatError(
             path,
-            "no dataset found: expected a pairs CSV, a dataset YAML (YOLO or segmentation), a COCO JSON or VOC XML files",
+            "no dataset found: expected a pairs CSV, a dataset YAML (YOLO or segmentation), a COCO JSON, VOC XML files "
+            "or image sequences (images/ + poses.txt)",
         )
     return targets
 
@@ -659,6 +752,7 @@ def validate(
         )
         return report
     pairs_by_file: dict[Path, set] = {}
+    sequences: dict[str, list[Path]] = {}
     for kind, target in targets:
         if kind not in report.kinds:
             report.kinds.append(kind)
@@ -673,6 +767,10 @@ def validate(
                 validate_coco(target, report, images, progress, extra_dirs)
             elif kind == "voc":
                 validate_voc(target, report, images, progress, extra_dirs)
+            elif kind == "sequence":
+                sequences[target.relative_to(path).as_posix() if path.is_dir() else target.name] = (
+                    validate_sequence(target, report, images, progress)
+                )
             elif kind == "image":
                 _, reason = images.check(target)
                 report.count("images")
@@ -680,6 +778,8 @@ def validate(
                     report.add(Problem(str(target), None, reason))
         except FormatError as error:
             report.add(Problem.from_error(error))
+    if sequences:
+        validate_side_files(path, sequences, report, images)
     files = sorted(pairs_by_file)
     for index, first in enumerate(files):
         for second in files[index + 1 :]:

@@ -4,7 +4,8 @@ The YAML (ultralytics convention) has ``path`` (the root; relative to the YAML's
 default that folder), ``train``/``val``/``test`` (each a folder of images, a ``.txt`` list of
 image paths, or a list of those, relative to the root), ``names`` (a list, or a dict
 ``{id: name}`` with ids 0..nc-1), optional ``nc`` and, for pose labels, ``kpt_shape: [K, D]``
-(D = 2 for ``x y`` or 3 for ``x y v``).
+(D = 2 for ``x y`` or 3 for ``x y v``). A YAML without split keys whose folder holds
+``images/`` describes one unsplit set, reported as split ``all``.
 
 A label line is ``cls cx cy w h`` (normalised to [0, 1] by the image size) followed, for
 pose data, by K keypoints of D numbers. Visibility ``v`` follows COCO: 0 = not labelled,
@@ -192,8 +193,12 @@ def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
             source = Path(entry)
             sources.append(source if source.is_absolute() else (root / source).resolve())
         splits[split] = sources
+    if not splits and (root / "images").is_dir():
+        splits["all"] = [root / "images"]  # a single unsplit set (e.g. an evaluation-only set)
     if not splits:
-        raise format_error(yaml_path, "no split defined; expected at least one of train, val, test")
+        raise format_error(
+            yaml_path, "no split defined; expected at least one of train, val, test (or an images/ folder)"
+        )
     return YoloDataset(yaml_path, root, names, kpt_shape, splits, data)
 
 
