@@ -103,3 +103,18 @@ def test_show_cli_writes_png_with_box_colours(tmp_path: Path) -> None:
     # Keypoints are drawn in yellow (BGR 0, 255, 255), which noise images almost never contain exactly.
     assert np.sum(np.all(sheet == (0, 255, 255), axis=-1)) > 5
     assert vloc_data(["show", str(yaml_path), "--out", str(out), "--split", "test"]) == 2
+
+
+def test_sequences_have_stats_and_sheets(tmp_path: Path) -> None:
+    from formats_builders import noise_image
+    from vloc_runtime.formats import Trajectory, write_tum
+
+    folder = tmp_path / "loop" / "learning"
+    (folder / "images").mkdir(parents=True)
+    for index in range(3):
+        cv2.imwrite(str(folder / "images" / f"{index:06d}.png"), noise_image(index))
+    write_tum(folder / "poses.txt", Trajectory.from_matrices(range(3), np.tile(np.eye(4), (3, 1, 1))))
+    (result,) = dataset_stats(tmp_path)
+    assert result["kind"] == "sequence" and result["splits"] == {"loop/learning": {"images": 3}}
+    assert vloc_data(["show", str(tmp_path), "--out", str(tmp_path / "s.png"), "--tile", "64x48"]) == 0
+    assert cv2.imread(str(tmp_path / "s.png")).shape == (48 + 8, 3 * (64 + 4) + 4, 3)

@@ -11,12 +11,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from vloc_runtime.formats import FormatError
 
 from vloc_train.data.formats.coco import find_coco_image, read_coco_json
 from vloc_train.data.formats.masks import read_segmentation_dataset
 from vloc_train.data.formats.pairs import read_pairs_csv
 from vloc_train.data.formats.voc import find_voc_image, read_voc_xml, voc_splits
-from vloc_train.data.formats.yolo import label_path_for, read_yolo_dataset, read_yolo_labels
+from vloc_train.data.formats.yolo import IMAGE_SUFFIXES, label_path_for, read_yolo_dataset, read_yolo_labels
 from vloc_train.data.validate import detect_targets
 
 
@@ -47,7 +48,7 @@ class PairSample:
 
 @dataclass
 class Collection:
-    kind: str  # "detection", "segmentation" or "pairs"
+    kind: str  # "detection", "segmentation", "pairs" or "sequence" (frames without labels)
     source: Path
     names: list[str] = field(default_factory=list)
     splits: dict[str, list] = field(default_factory=dict)
@@ -149,6 +150,7 @@ def load_collections(
     dirs = [Path(d) for d in image_dirs or []]
     collections: list[Collection] = []
     pairs: Collection | None = None
+    sequences: Collection | None = None
     for kind, target in detect_targets(path):
         if kind == "pairs":
             if pairs is None:
@@ -165,6 +167,16 @@ def load_collections(
             collections.append(_coco(target, dirs))
         elif kind == "voc":
             collections.append(_voc(target, dirs))
+        elif kind == "sequence":
+            if sequences is None:
+                sequences = Collection("sequence", path)
+                collections.append(sequences)
+            frames = sorted(p for p in (target / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            empty = np.zeros((0, 4))
+            name = target.relative_to(path).as_posix() if path.is_dir() else target.name
+            sequences.splits[name] = [DetectionSample(frame, np.zeros(0, int), empty) for frame in frames]
+    if not collections:
+        raise FormatError(path, "nothing to load")
     if pairs is not None:
         order = {"train": 0, "val": 1, "test": 2}
         pairs.splits = dict(sorted(pairs.splits.items(), key=lambda item: (order.get(item[0], 3), item[0])))

@@ -143,7 +143,9 @@ def pairs_stats(samples: list[PairSample]) -> dict[str, Any]:
 def collection_stats(collection: Collection) -> dict[str, Any]:
     splits: dict[str, Any] = {}
     for split, samples in collection.splits.items():
-        if collection.kind == "detection":
+        if collection.kind == "sequence":
+            splits[split] = {"images": len(samples)}
+        elif collection.kind == "detection":
             splits[split] = detection_stats(samples, collection.names)
         elif collection.kind == "segmentation":
             splits[split] = segmentation_stats(samples, collection.names, collection.ignore_index)
@@ -172,6 +174,14 @@ def print_stats(results: list[dict[str, Any]], console: Any = None) -> None:
     for result in results:
         splits = result["splits"]
         title = f"{result['kind']}: {result['source']}"
+        if result["kind"] == "sequence":
+            table = Table(title=title)
+            table.add_column("sequence")
+            table.add_column("frames", justify="right")
+            for split, s in splits.items():
+                table.add_row(split, str(s["images"]))
+            console.print(table)
+            continue
         if result["kind"] == "pairs":
             table = Table(title=title)
             for column in ("split", "pairs", "positives", "negatives", "positive share", "images"):
