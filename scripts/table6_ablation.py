@@ -1,0 +1,147 @@
+#!/usr/bin/env python
+"""Gather the detection ablation (seed 002, Table 6) into one Markdown table, the paper beside ours.
+
+Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder,
+run folders, or the files themselves) and, optionally, a ``vloc-bench`` ``bench.json`` for
+FPS and size. Rows are matched by experiment name (``lightv8n`` and ``lightv8n_cpu`` are
+both the Lightv8n row); when a row ran several times the newest run is used.
+
+    vloc-train -m experiment=yolov8n_cpu,wiou_v8n_cpu,gdetect_v8n_cpu,trim_v8n_cpu,lightv8n_cpu
+    vloc-bench bench.models=[yolov8n,wiou_v8n,gdetect_v8n,trim_v8n,lightv8n] bench.imgsz=[320,640]
+    python scripts/table6_ablation.py multirun/2026-12-14/ --bench outputs/bench/<time>/bench.json --out table6.md
+
+The paper's text gives its Table 6 only as changes against YOLOv8n (the table's numbers
+are not in the text we have); those are printed beside our changes against our YOLOv8n.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROWS = [("yolov8n", "YOLOv8n"), ("wiou_v8n", "WIoU-v8n"), ("gdetect_v8n", "GDetect"), ("trim_v8n", "TrimYOLOv8n"), ("lightv8n", "Lightv8n")]
+# What seed 002 states about each row against YOLOv8n (Table 6 text, Table 5 for the trim structure, conclusion).
+PAPER = {
+    "yolov8n": "baseline",
+    "wiou_v8n": "P -0.1, mAP50 -0.1, mAP50-95 +0.9 points; cost unchanged",
+    "gdetect_v8n": "P slightly lower; params, FLOPs, size down; FPS up (head = 3.64 of ~8.9 GFLOPs)",
+    "trim_v8n": "P -0.3; params -63%, FLOPs -19%, size -62% (Table 5, 2 heads)",
+    "lightv8n": "P, R, mAP50, mAP50-95 up; params -72%, FLOPs -41%, size -70% (1.9 MB); 186 FPS (V100)",
+}
+
+
+def find_metrics(paths: list[Path]) -> dict[str, dict]:
+    """Newest metrics.json per ablation row."""
+    found: dict[str, tuple[float, dict]] = {}
+    for path in paths:
+        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
+        if not files:
+            print(f"warning: no metrics.json under {path}", file=sys.stderr)
+        for file in files:
+            metrics = json.loads(file.read_text())
+            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
+            if name not in dict(ROWS):  # fall back on the row label the experiment puts in tags
+                labels = {label: key for key, label in ROWS}
+                name = next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
+            if not name:
+                continue
+            stamp = file.stat().st_mtime
+            if name not in found or stamp > found[name][0]:
+                found[name] = (stamp, {**metrics, "_file": str(file)})
+    return {name: metrics for name, (_, metrics) in found.items()}
+
+
+def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
+    if path is None:
+        return {}
+    report = json.loads(path.read_text())
+    rows = {}
+    for row in report.get("rows", []):
+        if imgsz is not None and int(row["imgsz"][0]) != imgsz:
+            continue
+        rows.setdefault(row["model"], row)
+    return rows
+
+
+def percent(value: float | None, reference: float | None) -> str:
+    if value is None or not reference:
+        return ""
+    return f"{100.0 * (value - reference) / reference:+.0f}%"
+
+
+def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) -> tuple[str, list[dict]]:
+    header = ("| model | P | R | mAP50 | mAP50-95 | Params (M) | GFLOPs | FPS (ORT CPU) | Size (MB) | ours vs YOLOv8n | paper vs YOLOv8n |\n"
+              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|\n")
+    base = metrics.get("yolov8n", {})
+    base_bench = bench.get("yolov8n", {})
+    lines, records = [], []
+    for name, label in ROWS:
+        run = metrics.get(name, {})
+        cost = bench.get(name, {})
+        record = {
+            "model": label, "experiment": name,
+            **{key: run.get(f"{stage}/{key}") for key in ("precision", "recall", "map50", "map50_95")},
+            "params": run.get("params", cost.get("params")), "gflops": cost.get("gflops", run.get("gflops")),
+            "fps": (cost.get("onnxruntime") or {}).get("fps"), "size_mb": cost.get("size_mb"),
+            "infer_ms": (cost.get("onnxruntime") or {}).get("latency_ms_infer"), "run": run.get("_file"),
+        }  # fmt: skip
+        records.append(record)
+
+        def cell(key: str, digits: int = 3, scale: float = 1.0) -> str:
+            value = record[key]
+            return f"{value / scale:.{digits}f}" if isinstance(value, int | float) else "-"
+
+        changes = []
+        if name != "yolov8n":
+            for key, short in (("params", "params"), ("gflops", "FLOPs"), ("size_mb", "size")):
+                reference = base.get("params") if key == "params" else base_bench.get(key)
+                if key == "gflops" and reference is None:
+                    reference = base.get("gflops")
+                change = percent(record[key], reference)
+                if change:
+                    changes.append(f"{short} {change}")
+            if record["infer_ms"] and base_bench.get("onnxruntime"):
+                changes.append(f"ORT latency x{record['infer_ms'] / base_bench['onnxruntime']['latency_ms_infer']:.2f}")
+            for key, short in (("map50", "mAP50"), ("map50_95", "mAP50-95")):
+                if isinstance(record[key], float) and isinstance(base.get(f"{stage}/{key}"), float):
+                    changes.append(f"{short} {100 * (record[key] - base[f'{stage}/{key}']):+.1f} pts")
+        lines.append(
+            f"| {label} | {cell('precision')} | {cell('recall')} | {cell('map50')} | {cell('map50_95')} | {cell('params', 3, 1e6)} | "
+            f"{cell('gflops', 2)} | {cell('fps', 1)} | {cell('size_mb', 2)} | {', '.join(changes) or ('baseline' if name == 'yolov8n' else '-')} | {PAPER[name]} |"
+        )
+    return header + "\n".join(lines) + "\n", records
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("\n\n", 1)[1])
+    parser.add_argument("runs", nargs="+", type=Path, help="multirun / run folders or metrics.json files")
+    parser.add_argument("--bench", type=Path, default=None, help="bench.json from vloc-bench (FPS, size, GFLOPs)")
+    parser.add_argument("--bench-imgsz", type=int, default=None, help="use the bench rows at this input size (default: first per model)")
+    parser.add_argument("--stage", choices=("test", "val"), default="test", help="which split's metrics to show (default test)")
+    parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here (default: stdout)")
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+    metrics = find_metrics(args.runs)
+    if not metrics:
+        print("error: no metrics.json of the ablation experiments found", file=sys.stderr)
+        return 2
+    table, records = build_table(metrics, bench_rows(args.bench, args.bench_imgsz), args.stage)
+    note = (f"\n{args.stage} split. Params unfused; GFLOPs fused at the bench size (else the training size); FPS = 1000 / (pre + infer + post) "
+            "with onnxruntime on CPU. Paper column: seed 002's statements (V100 GPU, UAVLD).\n")
+    text = "# Table 6 (seed 002 ablation), reproduced\n\n" + table + note
+    if args.out:
+        args.out.write_text(text)
+    else:
+        print(text)
+    if args.json:
+        args.json.write_text(json.dumps(records, indent=2) + "\n")
+    missing = [label for name, label in ROWS if name not in metrics]
+    if missing:
+        print(f"warning: no run found for {', '.join(missing)}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
