@@ -117,6 +117,10 @@ class DatasetValidationError(FormatError):
     """Raised by :func:`require_valid`; its message starts with the first problem, then the report."""
 
 
+# The name the training spine looks for (vloc_train.run.errors).
+ValidationError = DatasetValidationError
+
+
 def _display(problem: Problem) -> str:
     path = problem.file
     try:
