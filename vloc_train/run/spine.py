@@ -61,8 +61,12 @@ def build_datamodule(cfg: DictConfig) -> L.LightningDataModule:
 
 def run_config(cfg: DictConfig) -> dict[str, Any]:
     """What a checkpoint needs to rebuild its run: model, data and task configs as plain containers."""
-    keep = {key: cfg.get(key) for key in ("model", "data", "task", "experiment_name", "seed")}
-    return OmegaConf.to_container(OmegaConf.create(keep), resolve=True)  # type: ignore[return-value]
+    # Resolve each node in place (it keeps its parent), so ${paths.*} and ${seed} interpolations resolve.
+    keep = {}
+    for key in ("model", "data", "task", "experiment_name", "seed"):
+        value = cfg.get(key)
+        keep[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
+    return keep  # type: ignore[return-value]
 
 
 def resume_overrides(argv: list[str]) -> list[str]:
