@@ -206,3 +206,27 @@ def test_hydra_configs_instantiate(name: str) -> None:
     expected = {"pairs": PairAugment, "detect": DetectAugment, "segment": SegmentAugment}[name]
     assert isinstance(augment, expected)
     assert build_augment(None) is None
+
+
+def test_segmentation_boxes_follow_the_crop() -> None:
+    image = np.zeros((HEIGHT, WIDTH, 3), np.uint8)
+    image[30:60, 40:80] = 255
+    mask = np.zeros((HEIGHT, WIDTH), np.uint8)
+    mask[30:60, 40:80] = 1
+    boxes = np.array([[3, 60 / WIDTH, 45 / HEIGHT, 40 / WIDTH, 30 / HEIGHT]], np.float32)
+    augment = SegmentAugment(size=(96, 128), crop_scale=(0.6, 1.0), jitter_p=0.0, seed=2)
+    checked = 0
+    for _ in range(10):
+        out = augment(image, mask, boxes=boxes)
+        if len(out["boxes"]) == 0:
+            continue
+        cls, cx, cy, w, h = out["boxes"][0]
+        x0, y0, x1, y1 = (cx - w / 2) * 128, (cy - h / 2) * 96, (cx + w / 2) * 128, (cy + h / 2) * 96
+        ys, xs = np.nonzero(out["mask"] == 1)
+        assert cls == 3
+        np.testing.assert_allclose(
+            [x0, y0, x1, y1], [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], atol=1.0
+        )
+        checked += 1
+    assert checked >= 5
+    assert "boxes" not in augment(image, mask)

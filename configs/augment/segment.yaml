@@ -11,4 +11,5 @@ brightness: 0.3
 contrast: 0.3
 saturation: 0.3
 hue: 0.02
+box_min_visibility: 0.35  # multi-task sets: boxes follow the crop and flips
 seed: null

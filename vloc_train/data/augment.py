@@ -433,6 +433,7 @@ class SegmentAugment(_Seeded):
         crop_ratio: aspect-ratio range of the crop.
         fliplr / flipud: flip probabilities (nadir aerial views have no preferred "up").
         jitter_p, brightness, contrast, saturation, hue: colour jitter on the image only.
+        box_min_visibility: keep a box (multi-task sets) while this fraction of it stays in the crop.
     """
 
     def __init__(
@@ -447,6 +448,7 @@ class SegmentAugment(_Seeded):
         contrast: float = 0.3,
         saturation: float = 0.3,
         hue: float = 0.02,
+        box_min_visibility: float = 0.35,
         seed: int | None = None,
     ) -> None:
         self.size = (int(size[0]), int(size[1]))
@@ -468,19 +470,37 @@ class SegmentAugment(_Seeded):
             ],
             additional_targets={"depth": "mask"},
             mask_interpolation=cv2.INTER_NEAREST,
+            # Boxes of multi-task sets are normalised, so crops and flips map them exactly.
+            bbox_params=A.BboxParams(
+                format="yolo", label_fields=["box_classes"], min_visibility=box_min_visibility, clip=True
+            ),
         )
         self._pipelines = (self.pipeline,)
 
     def __call__(
-        self, image: np.ndarray, mask: np.ndarray, depth: np.ndarray | None = None
+        self,
+        image: np.ndarray,
+        mask: np.ndarray,
+        depth: np.ndarray | None = None,
+        boxes: np.ndarray | None = None,
     ) -> dict[str, Any]:
-        """{"image", "mask"[, "depth"]} augmented together."""
+        """{"image", "mask"[, "depth"][, "boxes"]} augmented together; ``boxes`` are YOLO rows (N, 5)."""
         _ = self.rng
-        inputs = {"image": image, "mask": mask}
+        inputs: dict[str, Any] = {"image": image, "mask": mask}
         if depth is not None:
             inputs["depth"] = depth
-        result = self.pipeline(**inputs)
-        return {key: result[key] for key in inputs}
+        rows = (
+            np.zeros((0, 5), np.float32)
+            if boxes is None
+            else np.asarray(boxes, np.float32).reshape(len(boxes), 5)
+        )
+        result = self.pipeline(**inputs, bboxes=rows[:, 1:5], box_classes=rows[:, 0].tolist())
+        output = {key: result[key] for key in inputs}
+        if boxes is not None:
+            kept = np.asarray(result["bboxes"], dtype=np.float32).reshape(-1, 4)
+            classes = np.asarray(result["box_classes"], dtype=np.float32).reshape(-1, 1)
+            output["boxes"] = np.concatenate([classes, kept], axis=1)
+        return output
 
 
 def build_augment(config: Any) -> Any:
