@@ -207,3 +207,30 @@ def test_nordland_cli_writes_single_csv_without_split(tmp_path: Path) -> None:
     with (tmp_path / "n" / "pairs.csv").open() as handle:
         rows = list(csv.DictReader(handle))
     assert len(rows) == 400 and sum(int(r["label"]) for r in rows) == 200
+
+
+def test_voc_devkit_layout_to_yolo(tmp_path: Path) -> None:
+    from formats_builders import noise_image
+
+    from vloc_train.data.formats.voc import VocAnnotation, VocObject, write_voc_xml
+
+    root = tmp_path / "VOC"
+    (root / "JPEGImages").mkdir(parents=True)
+    (root / "ImageSets" / "Main").mkdir(parents=True)
+    for index, name in enumerate(["dog", "cat", "dog"]):
+        cv2.imwrite(str(root / "JPEGImages" / f"{index:06d}.jpg"), noise_image(index))
+        # Devkit style: integer 1-based inclusive bounds, no <path>.
+        annotation = VocAnnotation(f"{index:06d}.jpg", 64, 48, 3, [VocObject(name, 9.0, 4.0, 29.0, 24.0)])
+        write_voc_xml(root / "Annotations" / f"{index:06d}.xml", annotation)
+    (root / "ImageSets" / "Main" / "train.txt").write_text("000000\n000001\n")
+    (root / "ImageSets" / "Main" / "val.txt").write_text("000002\n")
+    assert "<xmin>10</xmin>" in (root / "Annotations" / "000000.xml").read_text()
+    assert validate(root, progress=False).ok
+    summary = voc_to_yolo(root, tmp_path / "yolo")
+    assert summary.counts == {"images": 3, "objects": 3}
+    labels = read_labels_for_comparison(tmp_path / "yolo" / "dataset.yaml")
+    assert sorted(labels) == ["train/000000.jpg", "train/000001.jpg", "val/000002.jpg"]
+    # Sorted class names: cat = 0, dog = 1; pixels 9..28 (0-based) -> centre 19, width 20.
+    np.testing.assert_allclose(
+        labels["train/000000.jpg"], [[1, 19 / 64, 14 / 48, 20 / 64, 20 / 48]], atol=1e-6
+    )
