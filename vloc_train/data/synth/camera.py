@@ -118,3 +118,14 @@ def pixel_rays(camera: CameraModel) -> np.ndarray:
     Cached per camera: the costly undistortion runs once, every render reuses it.
     """
     return _rays_for_key(_camera_key(camera))
+
+
+def max_ray_radius(camera: CameraModel) -> float:
+    """Largest normalised radius sqrt(x^2 + y^2) of any pixel's ray.
+
+    Beyond it (times a margin) the polynomial distortion model is not valid and
+    ``cv2.projectPoints`` can fold far-off points back into the image, so callers treat such
+    points as outside the view.
+    """
+    rays = pixel_rays(camera)
+    return float(np.sqrt((rays[..., 0] ** 2 + rays[..., 1] ** 2).max()))

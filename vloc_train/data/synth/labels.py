@@ -17,7 +17,7 @@ import numpy as np
 from vloc_runtime.formats import CameraModel, Marker
 
 from vloc_train.data.synth import classes as C
-from vloc_train.data.synth.render import Render, _densify, project_points
+from vloc_train.data.synth.render import Render, _densify, project_points, within_model
 from vloc_train.data.synth.world import World, WorldObject
 
 MIN_VISIBLE = 2.0 / 3.0
@@ -43,10 +43,14 @@ class Label:
 
 def _outline_visibility(camera: CameraModel, render: Render, outline_world: np.ndarray,
                         class_id: int) -> tuple[float, tuple[float, float, float, float]] | None:
-    """(visible fraction, clipped box) of a flat outline, or None when it is behind or beside the camera."""
-    pixels, depth = project_points(camera, render.pose, outline_world)
-    if np.any(depth <= 1e-3):
+    """(visible fraction, clipped box) of a flat outline, or None when it is behind or beside the camera.
+
+    An outline reaching past the distortion model's field of view is far more than a third
+    outside the image, so it is None too.
+    """
+    if not within_model(camera, render.pose, outline_world).all():
         return None
+    pixels, _ = project_points(camera, render.pose, outline_world)
     width, height = camera.image_width, camera.image_height
     x = pixels[:, 0]
     y = pixels[:, 1]

@@ -20,7 +20,7 @@ from vloc_runtime.formats import CameraModel
 from vloc_runtime.geometry import camera_to_world_to_rvec_tvec
 
 from vloc_train.data.synth import classes as C
-from vloc_train.data.synth.camera import pixel_rays
+from vloc_train.data.synth.camera import max_ray_radius, pixel_rays
 from vloc_train.data.synth.markers import SHEET_CELLS, marker_sheet
 from vloc_train.data.synth.world import World, WorldObject, sheet_geometry
 
@@ -39,6 +39,15 @@ class Render:
     hit: np.ndarray
     pose: np.ndarray
     dynamic_objects: list[WorldObject]
+
+
+def within_model(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, margin: float = 1.3) -> np.ndarray:
+    """Which points lie in front of the camera and inside the distortion model's valid field of view."""
+    points_camera = (np.asarray(points_world, dtype=np.float64).reshape(-1, 3) - pose[:3, 3]) @ pose[:3, :3]
+    depth = points_camera[:, 2]
+    safe = np.where(depth > 1e-6, depth, 1.0)
+    radius = np.hypot(points_camera[:, 0] / safe, points_camera[:, 1] / safe)
+    return (depth > 1e-6) & (radius <= margin * max_ray_radius(camera))
 
 
 def project_points(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -156,10 +165,17 @@ def _remap_level(world: World, index: int, map_x: np.ndarray, map_y: np.ndarray)
 
 
 def _bbox_of(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, pad: int = 2) -> tuple[int, int, int, int] | None:
-    """Clipped pixel box around projected world points, or None if off-image or behind the camera."""
-    pixels, depth = project_points(camera, pose, points_world)
-    if np.any(depth <= 1e-3):
+    """Clipped pixel box around projected world points, or None if off-image or behind the camera.
+
+    Outlines reaching outside the model's field of view get the whole image: the per-pixel
+    tests that follow are exact either way.
+    """
+    valid = within_model(camera, pose, points_world)
+    if not valid.any():
         return None
+    if not valid.all():
+        return 0, 0, camera.image_width, camera.image_height
+    pixels, _ = project_points(camera, pose, points_world)
     u0, v0 = np.floor(pixels.min(axis=0)).astype(int) - pad
     u1, v1 = np.ceil(pixels.max(axis=0)).astype(int) + pad + 1
     u0, v0 = max(u0, 0), max(v0, 0)

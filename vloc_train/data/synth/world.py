@@ -171,9 +171,9 @@ class World:
         return np.round(np.column_stack([col, row]) * 16).astype(np.int32)  # 4 bits sub-pixel
 
     def class_at(self, x: float, y: float) -> int:
-        col, row = self.to_px(x, y)
-        col = int(np.clip(np.round(col), 0, self.size_px - 1))
-        row = int(np.clip(np.round(row), 0, self.size_px - 1))
+        last = self.size_px - 1
+        col = min(max(int(round(float(x) / self.resolution_m - 0.5)), 0), last)
+        row = min(max(int(round((self.extent_m - float(y)) / self.resolution_m - 0.5)), 0), last)
         return int(self.class_map[row, col])
 
     def dominant_class(self, x: float, y: float, radius_m: float) -> int:
@@ -367,19 +367,24 @@ class World:
         coarse = fractal_noise(rng, n, n, largest_px=12.0 * px_per_m, smallest_px=1.5 * px_per_m, persistence=0.55)
         medium = fractal_noise(rng, n, n, largest_px=0.8 * px_per_m, smallest_px=2.0, persistence=0.7)
         fine = value_noise(rng, n, n, 1.0)
-        colour_a = np.array([_TEXTURE[k][0][::-1] for k in range(len(C.CLASS_NAMES))], np.float32)
-        colour_b = np.array([_TEXTURE[k][1][::-1] for k in range(len(C.CLASS_NAMES))], np.float32)
-        contrast = np.array([_TEXTURE[k][2] for k in range(len(C.CLASS_NAMES))], np.float32)
-        grain = np.array([_TEXTURE[k][3] for k in range(len(C.CLASS_NAMES))], np.float32)
+        classes = range(len(C.CLASS_NAMES))
+        colour_a = np.array([_TEXTURE[k][0][::-1] for k in classes], np.float32)  # BGR
+        colour_b = np.array([_TEXTURE[k][1][::-1] for k in classes], np.float32)
+        contrast = np.array([_TEXTURE[k][2] for k in classes], np.float32)
+        grain = np.array([_TEXTURE[k][3] for k in classes], np.float32)
         image = np.empty((n, n, 3), np.uint8)
-        for r0 in range(0, n, 512):
-            r1 = min(n, r0 + 512)
+        for r0 in range(0, n, 1024):
+            r1 = min(n, r0 + 1024)
             cls = self.class_map[r0:r1]
-            mix = (0.5 + 0.5 * coarse[r0:r1])[..., None]
-            colour = colour_a[cls] * (1.0 - mix) + colour_b[cls] * mix
-            colour *= (1.0 + contrast[cls] * medium[r0:r1])[..., None]
-            colour += (grain[cls] * fine[r0:r1])[..., None]
-            image[r0:r1] = np.clip(colour, 0, 255).astype(np.uint8)
+            mix = coarse[r0:r1] * 0.5 + 0.5
+            gain = _lookup(contrast, cls) * medium[r0:r1] + 1.0
+            speckle = _lookup(grain, cls) * fine[r0:r1]
+            for channel in range(3):
+                low = _lookup(colour_a[:, channel], cls)
+                value = (_lookup(colour_b[:, channel], cls) - low) * mix + low
+                value *= gain
+                value += speckle
+                image[r0:r1, :, channel] = cv2.convertScaleAbs(value)
         del coarse, medium, fine
         self._paint_details(image, rng)
         for obj in self.static_objects:
@@ -436,11 +441,18 @@ class World:
             offsets = np.arange(0, n, slab)
             seam = (np.zeros(n, bool))
             seam[np.round(offsets).astype(int).clip(0, n - 1)] = True
-            for r0 in range(0, n, 512):
-                r1 = min(n, r0 + 512)
-                grid = seam[r0:r1, None] | seam[None, :]
-                where = grid & (self.class_map[r0:r1] == C.PAVEMENT)
-                image[r0:r1][where] = (image[r0:r1][where] * 0.78).astype(np.uint8)
+            # Seams are whole rows and columns: darken them where the ground is pavement.
+            pavement = self.class_map == C.PAVEMENT
+            for axis_rows in (True, False):
+                lines = np.nonzero(seam)[0]
+                if axis_rows:
+                    block = image[lines]
+                    block[pavement[lines]] = (block[pavement[lines]] * 0.78).astype(np.uint8)
+                    image[lines] = block
+                else:
+                    block = image[:, lines]
+                    block[pavement[:, lines]] = (block[pavement[:, lines]] * 0.78).astype(np.uint8)
+                    image[:, lines] = block
         area = self.extent_m * self.extent_m
         for _ in range(int(area * 1.2)):
             x, y = rng.uniform(0, self.extent_m, size=2)
@@ -582,12 +594,19 @@ class World:
         return objects
 
 
+def _lookup(table: np.ndarray, classes: np.ndarray) -> np.ndarray:
+    """Per-pixel value of a per-class table (cv2.LUT: far faster than fancy indexing)."""
+    full = np.zeros(256, np.float32)
+    full[: len(table)] = table
+    return cv2.LUT(classes, full)
+
+
 def _circle(cx: float, cy: float, radius: float, vertices: int = 32) -> np.ndarray:
     angles = np.linspace(0, 2 * math.pi, vertices, endpoint=False)
     return np.column_stack([cx + radius * np.cos(angles), cy + radius * np.sin(angles)])
 
 
-@lru_cache(maxsize=2)
+@lru_cache(maxsize=3)
 def build_world(config: WorldConfig = WorldConfig()) -> World:
     """The world for ``config``, built once per process."""
     return World(config)
