@@ -1,0 +1,126 @@
+"""Detection datamodule and module: batches, augmentation, and the clear errors the issue asks for."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+from detection_toy import make_toy_yolo_dataset
+from vloc_runtime.formats import FormatError
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.data.detection_datamodule import DetectionDataModule, round_image_size
+from vloc_train.lit.base import check_checkpoint_task
+from vloc_train.lit.detect import DetectionModule
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture()
+def toy(tmp_path):
+    return make_toy_yolo_dataset(tmp_path / "toy", {"train": 8, "val": 3, "test": 3})
+
+
+def test_eval_batches_are_letterboxed_with_boxes_in_original_pixels(toy):
+    datamodule = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=0)
+    datamodule.setup("fit")
+    images, targets, metas = next(iter(datamodule.val_dataloader()))
+    assert images.shape == (3, 3, 128, 128) and images.dtype == torch.float32 and 0 <= images.min() and images.max() <= 1
+    assert targets.shape[1] == 6 and set(targets[:, 0].long().tolist()) <= {0, 1, 2}
+    # 96 x 128 image -> scale 1, 16 px of padding top and bottom
+    scale, pad_x, pad_y, height, width = metas[0]["letterbox"]
+    assert (scale, pad_x, pad_y, height, width) == (1.0, 0.0, 16.0, 96, 128)
+    first = targets[targets[:, 0] == 0][:, 2:].numpy() * 128
+    boxes = metas[0]["boxes_xyxy"]
+    np.testing.assert_allclose(first[:, 0] - first[:, 2] / 2, boxes[:, 0], atol=1e-3)
+    np.testing.assert_allclose(first[:, 1] - first[:, 3] / 2, boxes[:, 1] + 16, atol=1e-3)
+    # the letterbox's padding is grey 114 (pixel rows 0..15)
+    assert torch.allclose(images[0, :, :16], torch.full_like(images[0, :, :16], 114 / 255))
+
+
+def test_training_batches_are_augmented_deterministically_and_mosaic_closes(toy):
+    datamodule = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=0, close_mosaic=1)
+    datamodule.setup("fit")
+    dataset = datamodule.datasets["train"]
+    first, second = dataset[0], dataset[0]
+    assert torch.equal(first[0], second[0]) and torch.equal(first[1], second[1])  # same epoch + index = same sample
+    targets = first[1]
+    assert len(targets) and (targets[:, 1:] >= 0).all() and (targets[:, 1:] <= 1).all()
+    datamodule.set_epoch(9, 10)  # last epoch: mosaic off
+    assert int(dataset.state[0]) == 0
+    datamodule.set_epoch(0, 10)
+    assert int(dataset.state[0]) == 1
+
+
+def test_image_size_is_rounded_up_to_the_stride_with_a_warning(caplog):
+    with caplog.at_level(logging.WARNING):
+        assert round_image_size(300) == 320
+    assert "multiple of the largest stride" in caplog.text
+    assert round_image_size(320) == 320
+    assert DetectionModule(num_classes=3, imgsz=300).hparams.imgsz == 320
+
+
+def test_class_id_beyond_nc_is_refused_naming_file_and_line(toy):
+    label = toy.parent / "labels" / "train" / "0003.txt"
+    label.write_text(label.read_text() + "7 0.5 0.5 0.1 0.1\n")
+    datamodule = DetectionDataModule(str(toy), imgsz=128, num_workers=0)
+    with pytest.raises(FormatError) as error:
+        datamodule.setup("fit")
+    assert "0003.txt" in str(error.value) and "class id 7" in str(error.value)
+
+
+def test_empty_split_is_refused(tmp_path):
+    yaml_path = make_toy_yolo_dataset(tmp_path / "toy", {"train": 2, "val": 0})
+    with pytest.raises((CommandError, FormatError), match="no images|empty|val"):
+        DetectionDataModule(str(yaml_path), imgsz=128, num_workers=0, validate=False).setup("fit")
+
+
+def test_missing_dataset_says_how_to_make_it(tmp_path):
+    with pytest.raises(CommandError, match="vloc-data generate markers"):
+        DetectionDataModule(str(tmp_path / "nothing" / "dataset.yaml"), num_workers=0).setup("fit")
+
+
+def test_model_and_dataset_class_counts_must_agree(toy):
+    import lightning as L
+
+    datamodule = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=0)
+    module = DetectionModule(num_classes=13, imgsz=128)
+    trainer = L.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+    with pytest.raises(CommandError, match="3 classes but model.num_classes is 13"):
+        trainer.fit(module, datamodule=datamodule)
+
+
+def test_checkpoint_of_another_task_is_refused():
+    with pytest.raises(CommandError, match="task 'siamese'"):
+        check_checkpoint_task({"vloc_task": "siamese"}, DetectionModule.task, "x.ckpt")
+
+
+def test_optimizer_groups_keep_weight_decay_off_bn_and_biases():
+    module = DetectionModule(num_classes=3, imgsz=128)
+    optimizer = module.configure_optimizers()
+    groups = {group["group"]: group for group in optimizer.param_groups}
+    assert groups["weights"]["weight_decay"] == 5e-4 and groups["bn"]["weight_decay"] == 0 and groups["bias"]["weight_decay"] == 0
+    counted = sum(p.numel() for group in optimizer.param_groups for p in group["params"])
+    assert counted == sum(p.numel() for p in module.parameters() if p.requires_grad)
+    assert all(p.ndim == 1 for p in groups["bias"]["params"]) and optimizer.defaults["nesterov"]
+
+
+def test_one_fit_epoch_with_warmup_schedule_and_metrics(toy, tmp_path):
+    import lightning as L
+
+    datamodule = DetectionDataModule(str(toy), imgsz=64, batch_size=4, num_workers=0, close_mosaic=0)
+    module = DetectionModule(num_classes=3, imgsz=64, structure="trim", head="gdetect", box_loss="wiou_v3", warmup_epochs=1.0)
+    trainer = L.Trainer(max_epochs=2, accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, num_sanity_val_steps=0)
+    trainer.fit(module, datamodule=datamodule)
+    groups = {group["group"]: group for group in trainer.optimizers[0].param_groups}
+    # second epoch (after the 2-step warmup): lr = lr0 * lf(1) = 0.01 * ((1 - 1/2) * 0.99 + 0.01)
+    assert groups["weights"]["lr"] == pytest.approx(0.01 * (0.5 * 0.99 + 0.01))
+    assert groups["bias"]["momentum"] == pytest.approx(0.937)
+    assert set(module.final_metrics["val"]) >= {"precision", "recall", "map50", "map50_95"}
+    assert module.criterion.box_loss.momentum < 0.5  # the paper's momentum from batches x epochs
+    assert module.hparams.class_names == ["red", "green", "blue"]
+    paths = module.save_plots("val", tmp_path / "plots")
+    assert {p.name for p in paths} == {"val_pr_curve.png", "val_f1_curve.png", "val_confusion_matrix.png"}
