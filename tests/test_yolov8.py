@@ -68,10 +68,13 @@ def test_trim_structure_drops_p5_and_has_two_heads():
     with torch.no_grad():
         raw = model(torch.zeros(1, 3, 320, 320))
     assert [tuple(x.shape) for x in raw] == [(1, 64 + 13, 40, 40), (1, 64 + 13, 20, 20)]
+    assert not hasattr(model, "layer16") and not hasattr(model, "layer18")  # heads on layers 15 and 12
+    other_reading = build_yolov8(13, structure="trim", trim_heads="15_18")
+    assert hasattr(other_reading, "layer18") and count_parameters(other_reading) - count_parameters(model) == 36_992 + 123_648
     full = count_parameters(build_yolov8(13))
     light = count_parameters(build_yolov8(13, head="gdetect", structure="trim"))
-    # Our faithful construction: about -68% params (paper: -72%); see docs/detection.md.
-    assert 0.25 < light / full < 0.40
+    # Our construction: -73% params (paper: -72%); see docs/detection.md.
+    assert light / full == pytest.approx(0.27, abs=0.01)
 
 
 @pytest.mark.parametrize("head, structure", [("detect", "full"), ("gdetect", "trim")])

@@ -7,6 +7,8 @@ class_names: null
 scale: n
 head: detect
 structure: trim
+# trim only: heads on the layer-15/12 features (12_15, the paper's text) or on the PAN outputs 15/18 (15_18)
+trim_heads: "12_15"
 reg_max: 16
 imgsz: ${oc.select:data.imgsz,640}
 # ciou | giou | diou | iou | wiou_v1 | wiou_v2 | wiou_v3

@@ -54,6 +54,7 @@ class DetectionModule(VlocModule):
         scale: str = "n",
         head: str = "detect",
         structure: str = "full",
+        trim_heads: str = "12_15",
         reg_max: int = 16,
         imgsz: int = 640,
         box_loss: str = "ciou",
@@ -82,7 +83,7 @@ class DetectionModule(VlocModule):
         self.save_hyperparameters()
         # Same rule as the datamodule: round up to a multiple of the largest stride, with a warning.
         self.hparams.imgsz = round_image_size(imgsz)
-        self.model = build_yolov8(num_classes, scale, head, structure, reg_max)
+        self.model = build_yolov8(num_classes, scale, head, structure, reg_max, trim_heads)
         self.criterion = DetectionLoss(
             num_classes, self.model.strides, reg_max, box_loss, box_gain, cls_gain, dfl_gain,
             wiou_alpha=wiou_alpha, wiou_delta=wiou_delta, wiou_momentum=wiou_momentum or 0.01,
@@ -264,7 +265,7 @@ class DetectionModule(VlocModule):
             "soft_nms_sigma": json.dumps(hp.soft_nms_sigma),
             "letterbox": "centred, aspect kept, pad 114",
             "letterbox_pad": "114",
-            "architecture": json.dumps({"family": "yolov8", "scale": hp.scale, "head": hp.head, "structure": hp.structure, "box_loss": hp.box_loss}),
+            "architecture": json.dumps({"family": "yolov8", "scale": hp.scale, "head": hp.head, "structure": hp.structure, "trim_heads": hp.trim_heads, "box_loss": hp.box_loss}),
         }
 
     def tensorboard_samples(self, batch) -> dict[str, torch.Tensor]:

@@ -15,8 +15,12 @@ Variants are three independent choices:
   SPPF (layer 9) keeps its output width and now runs on layer 6 (stride 16), so the
   top-down upsample (layer 10) has nothing to do and goes too (the paper's "fewer
   upsampling operations"); layer 11 concatenates SPPF with layer 6 exactly as before, so
-  layers 12-18 are unchanged. The two heads sit on layer 15 (stride 8) and layer 18
-  (stride 16), the PAN outputs built from the layer-12/15 features.
+  layers 12 and 15 are unchanged. The two heads sit on the layer-15 (stride 8) and
+  layer-12 (stride 16) features, as the paper's Table 5 text says ("the feature
+  information from layers 12 and 15 ... the number of detection heads was reduced from
+  three to two"); the PAN layers 16-18 then feed nothing and are not built.
+  ``trim_heads="15_18"`` is the other reading (heads on the PAN outputs 15 and 18,
+  layers 16-18 kept); docs/detection.md compares both with the paper's figures.
 * the box loss (``vloc_train.losses``), which does not change the network.
 """
 
@@ -32,6 +36,7 @@ from vloc_train.models.blocks import C2f, Concat, Conv, GhostConv, SPPF, Upsampl
 
 HEADS = ("detect", "gdetect")
 STRUCTURES = ("full", "trim")
+TRIM_HEADS = ("12_15", "15_18")
 
 
 @dataclass(frozen=True)
@@ -156,7 +161,10 @@ class DetectHead(nn.Module):
 class YOLOv8(nn.Module):
     """YOLOv8 detector. ``forward`` gives the raw per-level maps; ``predict`` the decoded (N, 4 + nc, A)."""
 
-    def __init__(self, num_classes: int = 80, scale: str = "n", head: str = "detect", structure: str = "full", reg_max: int = 16, in_channels: int = 3):
+    def __init__(
+        self, num_classes: int = 80, scale: str = "n", head: str = "detect", structure: str = "full", reg_max: int = 16,
+        in_channels: int = 3, trim_heads: str = "12_15",
+    ):
         super().__init__()
         if scale not in YOLOV8_SCALES:
             raise ValueError(f"unknown YOLOv8 scale {scale!r}; choose from {', '.join(YOLOV8_SCALES)}")
@@ -164,10 +172,13 @@ class YOLOv8(nn.Module):
             raise ValueError(f"unknown detection head {head!r}; choose from {', '.join(HEADS)}")
         if structure not in STRUCTURES:
             raise ValueError(f"unknown structure {structure!r}; choose from {', '.join(STRUCTURES)}")
+        if trim_heads not in TRIM_HEADS:
+            raise ValueError(f"unknown trim_heads {trim_heads!r}; choose from {', '.join(TRIM_HEADS)}")
         if num_classes < 1:
             raise ValueError(f"num_classes must be >= 1, got {num_classes}")
         s = YOLOV8_SCALES[scale]
         self.scale, self.head_type, self.structure, self.num_classes = scale, head, structure, num_classes
+        self.trim_heads = trim_heads if structure == "trim" else None
 
         def ch(channels: int) -> int:
             return scale_channels(channels, s.width, s.max_channels)
@@ -194,8 +205,10 @@ class YOLOv8(nn.Module):
         self.layer12 = C2f(ch(1024) + ch(512), ch(512), reps(3))
         self.layer15 = C2f(ch(512) + ch(256), ch(256), reps(3))  # P3, stride 8
         # Bottom-up path (PAN)
-        self.layer16 = Conv(ch(256), ch(256), 3, 2)
-        self.layer18 = C2f(ch(256) + ch(512), ch(512), reps(3))  # P4, stride 16
+        self.has_pan_p4 = not (trim and trim_heads == "12_15")
+        if self.has_pan_p4:
+            self.layer16 = Conv(ch(256), ch(256), 3, 2)
+            self.layer18 = C2f(ch(256) + ch(512), ch(512), reps(3))  # P4, stride 16
         if not trim:
             self.layer19 = Conv(ch(512), ch(512), 3, 2)
             self.layer21 = C2f(ch(512) + ch(1024), ch(1024), reps(3))  # P5, stride 32
@@ -231,13 +244,17 @@ class YOLOv8(nn.Module):
             top = x  # SPPF already at stride 16: no upsample (see module docstring)
         out["layer12"] = x = self.layer12(self.concat([top, out["layer6"]]))
         out["layer15"] = x = self.layer15(self.concat([self.upsample(x), out["layer4"]]))
-        out["layer18"] = x = self.layer18(self.concat([self.layer16(x), out["layer12"]]))
+        if self.has_pan_p4:
+            out["layer18"] = x = self.layer18(self.concat([self.layer16(x), out["layer12"]]))
         if self.structure == "full":
             out["layer21"] = self.layer21(self.concat([self.layer19(x), out["layer9"]]))
         return out
 
     def head_inputs(self, features: dict[str, torch.Tensor]) -> list[torch.Tensor]:
-        names = ("layer15", "layer18") if self.structure == "trim" else ("layer15", "layer18", "layer21")
+        if self.structure == "full":
+            names: tuple[str, ...] = ("layer15", "layer18", "layer21")
+        else:
+            names = ("layer15", "layer12") if self.trim_heads == "12_15" else ("layer15", "layer18")
         return [features[name] for name in names]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
@@ -258,6 +275,8 @@ class DecodedDetector(nn.Module):
         return self.model.predict(images)
 
 
-def build_yolov8(num_classes: int = 80, scale: str = "n", head: str = "detect", structure: str = "full", reg_max: int = 16) -> YOLOv8:
+def build_yolov8(
+    num_classes: int = 80, scale: str = "n", head: str = "detect", structure: str = "full", reg_max: int = 16, trim_heads: str = "12_15"
+) -> YOLOv8:
     """The builder Hydra model configs call: every variant is a choice of head / structure / scale / nc."""
-    return YOLOv8(num_classes=num_classes, scale=scale, head=head, structure=structure, reg_max=reg_max)
+    return YOLOv8(num_classes=num_classes, scale=scale, head=head, structure=structure, reg_max=reg_max, trim_heads=trim_heads)
