@@ -34,8 +34,11 @@ class DetectionSample:
 
 @dataclass
 class MaskSample:
+    """``boxes``: normalised YOLO rows (N, 5) of a multi-task set's object labels, if any."""
+
     image: Path
     mask: Path
+    boxes: np.ndarray | None = None
 
 
 @dataclass
@@ -54,6 +57,7 @@ class Collection:
     splits: dict[str, list] = field(default_factory=dict)
     ignore_index: int | None = None
     palette: list[list[int]] | None = None
+    box_names: list[str] = field(default_factory=list)
 
 
 def _yolo(path: Path) -> Collection:
@@ -135,10 +139,16 @@ def _segmentation(path: Path) -> Collection:
     collection = Collection(
         "segmentation", path, dataset.names, ignore_index=dataset.ignore_index, palette=dataset.palette
     )
+    collection.box_names = dataset.box_names or []
     for split in dataset.splits:
-        collection.splits[split] = [
-            MaskSample(image, dataset.mask_path_for(image)) for image in dataset.images(split)
-        ]
+        samples = []
+        for image in dataset.images(split):
+            boxes = None
+            label = label_path_for(image)
+            if dataset.box_names and label.is_file():
+                boxes = read_yolo_labels(label, len(dataset.box_names))
+            samples.append(MaskSample(image, dataset.mask_path_for(image), boxes))
+        collection.splits[split] = samples
     return collection
 
 

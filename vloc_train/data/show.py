@@ -2,7 +2,7 @@
 
 Detection samples get their boxes (one colour per class, with the class name) and
 keypoints (numbered dots; hollow when labelled but occluded); segmentation samples
-their mask blended over the image; pairs both images side by side with a green "same
+the image (with any object boxes) beside its colourised mask; pairs both images side by side with a green "same
 place" or red "different" bar. Samples are drawn at random from a seed.
 """
 
@@ -86,20 +86,37 @@ def draw_detection(sample: DetectionSample, names: list[str], size: tuple[int, i
 
 
 def draw_mask(sample: MaskSample, collection: Collection, size: tuple[int, int]) -> np.ndarray:
-    image = _load_bgr(sample.image, size)
-    mask, problem = decode_image(sample.mask, cv2.IMREAD_UNCHANGED)
-    if problem is None and mask.ndim == 2 and mask.shape[:2] == image.shape[:2]:
-        colours = colorize_mask(
-            mask, collection.palette or default_palette(len(collection.names)), collection.ignore_index
+    """Image (with any object boxes) on the left, its colourised mask on the right."""
+    half = (size[0] // 2, size[1])
+    image = _load_bgr(sample.image, half)
+    if sample.boxes is not None and len(sample.boxes):
+        rows = sample.boxes
+        boxes = np.stack(
+            [
+                rows[:, 1] - rows[:, 3] / 2,
+                rows[:, 2] - rows[:, 4] / 2,
+                rows[:, 1] + rows[:, 3] / 2,
+                rows[:, 2] + rows[:, 4] / 2,
+            ],
+            axis=1,
         )
-        blended = cv2.addWeighted(image, 0.5, colours, 0.5, 0)
+        detection = DetectionSample(sample.image, rows[:, 0].astype(int), boxes, normalised=True)
+        left = draw_detection(detection, collection.box_names, half)
+    else:
+        left, _, _ = _fit(image, half)
+    mask, problem = decode_image(sample.mask, cv2.IMREAD_UNCHANGED)
+    if problem is None and mask.ndim == 2:
+        palette = collection.palette or default_palette(len(collection.names))
+        colours = colorize_mask(mask, palette, collection.ignore_index)
         if collection.ignore_index is not None:
-            ignored = mask == collection.ignore_index
-            blended[ignored] = image[ignored]
-        image = blended
-    tile, _, _ = _fit(image, size)
-    if problem:
-        _label(tile, f"mask: {problem[:28]}", (2, size[1] - 4), (0, 0, 200))
+            colours[mask == collection.ignore_index] = (64, 64, 64)  # grey: no class
+        right, _, _ = _fit(colours, half)
+    else:
+        right = np.full((half[1], half[0], 3), 40, np.uint8)
+        _label(right, f"mask: {(problem or 'not single-channel')[:24]}", (2, half[1] - 4), (0, 0, 200))
+    tile = np.full((size[1], size[0], 3), 24, np.uint8)
+    tile[:, : half[0]] = left
+    tile[:, half[0] : 2 * half[0]] = right
     return tile
 
 
