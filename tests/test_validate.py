@@ -92,6 +92,19 @@ def test_label_errors_name_file_and_line(tmp_path: Path) -> None:
     assert len(report.problems) == 5
 
 
+def test_keypoints_outside_their_box_warn(tmp_path: Path) -> None:
+    yaml_path = make_yolo_pose_set(tmp_path)
+    label = tmp_path / "labels" / "train" / "0000.txt"
+    fields = label.read_text().split()
+    fields[5] = "0.9"  # first corner's x far right of a box centred at 0.3
+    label.write_text(" ".join(fields) + "\n")
+    report = validate(yaml_path, progress=False)
+    assert report.ok
+    assert [str(w) for w in report.warnings] == [
+        f"{label}: warning: 1 object(s) with labelled keypoints outside their box (first: class 0 at cx=0.3000 cy=0.4000)"
+    ]
+
+
 def test_duplicate_label_rows_warn_only(tmp_path: Path) -> None:
     yaml_path = make_yolo_pose_set(tmp_path)
     label = tmp_path / "labels" / "train" / "0000.txt"

@@ -43,6 +43,8 @@ from vloc_train.data.formats.yolo import (
     read_yolo_dataset,
 )
 
+# Normalised slack before a keypoint counts as outside its box (about 1 px at 640 px).
+KEYPOINT_BOX_MARGIN = 2e-3
 CACHE_NAME = ".vloc_validate_cache.json"
 CACHE_VERSION = 1
 # A folder's dataset description goes by one of these names (ultralytics uses data.yaml).
@@ -360,6 +362,8 @@ def validate_yolo(
                 return found
             rows, errors = parse_yolo_labels(label, dataset.nc, dataset.kpt_shape)
             found += [Problem.from_error(error) for error in errors]
+            if dataset.kpt_shape and len(rows):
+                found += _keypoints_outside_boxes(label, rows, dataset.kpt_shape)
             unique = np.unique(rows, axis=0) if len(rows) else rows
             if len(unique) < len(rows):
                 found.append(
@@ -378,6 +382,24 @@ def validate_yolo(
                 for orphan in _orphans(label_path_for(source / "x.png").parent, expected, (".txt",)):
                     report.add(Problem(str(orphan), None, "label file without an image"))
     validate_side_files(dataset.root, images_by_split, report, images)
+
+
+def _keypoints_outside_boxes(label: Path, rows: np.ndarray, kpt_shape: tuple[int, int]) -> list[Problem]:
+    """A labelled keypoint well outside its own box usually means swapped or shifted labels."""
+    count, dim = kpt_shape
+    points = rows[:, 5:].reshape(len(rows), count, dim)
+    labelled = points[..., 2] > 0 if dim == 3 else np.ones(points.shape[:2], bool)
+    half_w, half_h = rows[:, 3:4] / 2 + KEYPOINT_BOX_MARGIN, rows[:, 4:5] / 2 + KEYPOINT_BOX_MARGIN
+    outside = labelled & (
+        (np.abs(points[..., 0] - rows[:, 1:2]) > half_w) | (np.abs(points[..., 1] - rows[:, 2:3]) > half_h)
+    )
+    if not outside.any():
+        return []
+    objects = np.flatnonzero(outside.any(axis=1))
+    first = rows[objects[0]]
+    message = (f"{len(objects)} object(s) with labelled keypoints outside their box "
+               f"(first: class {int(first[0])} at cx={first[1]:.4f} cy={first[2]:.4f})")  # fmt: skip
+    return [Problem(str(label), None, message, "warning")]
 
 
 # --------------------------------------------------------------------------- segmentation
