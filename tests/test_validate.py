@@ -53,6 +53,13 @@ def test_detects_kind_from_folder(tmp_path: Path) -> None:
     assert validate(tmp_path / "s", progress=False).kinds == ["segmentation"]
 
 
+def test_pairs_dataset_yaml_lists_its_csvs(tmp_path: Path) -> None:
+    make_pairs_set(tmp_path)
+    (tmp_path / "dataset.yaml").write_text("task: pairs\ntrain: train.csv\n")
+    report = validate(tmp_path / "dataset.yaml", progress=False)
+    assert report.ok and report.kinds == ["pairs"] and report.counts["pairs"] == 8
+
+
 def test_truncated_and_corrupt_images_are_caught(tmp_path: Path) -> None:
     yaml_path = make_yolo_pose_set(tmp_path)
     png = tmp_path / "images" / "train" / "0000.png"

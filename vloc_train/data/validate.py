@@ -696,6 +696,14 @@ def _dataset_yaml_kind(path: Path) -> str | None:
     return "segmentation" if looks_like_segmentation_yaml(data) else "yolo"
 
 
+def _pairs_listed_in_yaml(path: Path) -> list[Path]:
+    """The CSVs a pairs dataset YAML names as its splits (``train: train.csv``...)."""
+    data = load_yaml_mapping(path)
+    listed = [data.get(split) for split in SPLITS]
+    files = [path.parent / str(v) for v in listed if isinstance(v, str) and v.lower().endswith(".csv")]
+    return [f for f in files if f.is_file()] if files else []
+
+
 def detect_targets(path: Path) -> list[tuple[str, Path]]:
     """What to validate at ``path``: a list of (kind, file or folder)."""
     if path.is_file():
@@ -703,6 +711,9 @@ def detect_targets(path: Path) -> list[tuple[str, Path]]:
         if suffix == ".csv":
             return [("pairs", path)]
         if suffix in (".yaml", ".yml"):
+            pair_files = _pairs_listed_in_yaml(path)
+            if pair_files:
+                return [("pairs", csv_path) for csv_path in pair_files]
             kind = _dataset_yaml_kind(path)
             if kind is None:
                 raise FormatError(
