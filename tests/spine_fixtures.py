@@ -1,7 +1,7 @@
 """A tiny VlocModule and random-data datamodule for testing the spine without any real task.
 
-The "task" is to tell whether an image's red channel is brighter than its green one:
-learnable in a few steps, so metrics move and checkpoints differ between epochs.
+The "task" is to tell images with a brightened red channel from plain noise: learnable in
+a few steps, so metrics move and checkpoints differ between epochs.
 """
 
 from __future__ import annotations
@@ -136,7 +136,9 @@ class RandomImages(L.LightningDataModule):
     def _split(self, offset: int, count: int) -> TensorDataset:
         generator = torch.Generator().manual_seed(self.seed + offset)
         images = torch.rand(count, 3, self.image_size, self.image_size, generator=generator)
-        labels = (images[:, 0].mean((1, 2)) > images[:, 1].mean((1, 2))).long()
+        labels = torch.randint(0, 2, (count,), generator=generator)
+        # Positives get a brighter red channel: easy to learn, so metrics move within an epoch or two.
+        images[:, 0] = (images[:, 0] + 0.04 * labels[:, None, None]).clamp(0, 1)
         return TensorDataset(images, labels)
 
     def setup(self, stage: str | None = None) -> None:

@@ -135,15 +135,37 @@ class EMA(L.Callback):
 
 
 class EpochSeed(L.Callback):
-    """Seed torch, numpy and random with ``seed + epoch`` before each training epoch's data is drawn."""
+    """Seed torch, numpy and random with ``seed + epoch`` before each training epoch's data is drawn.
+
+    Lightning creates an epoch's DataLoader iterator (which draws the shuffle order and the
+    workers' base seed from the global RNG) right after ``on_train_epoch_start``, except for
+    the first epoch after a resume, whose iterator is created before that hook; for that
+    epoch the reseed happens in ``on_fit_start`` instead (the sanity check in between runs
+    under ``isolate_rng``), and ``on_train_epoch_start`` leaves the RNG alone.
+    """
 
     def __init__(self, seed: int = 0):
         self.seed = int(seed)
+        self._resume_epoch: int | None = None
+        self._seeded_epoch: int | None = None
+
+    def _reseed(self, trainer: L.Trainer, epoch: int) -> None:
+        seed_everything(self.seed + epoch + 1000 * trainer.global_rank, workers=True, verbose=False)
+        self._seeded_epoch = epoch
+
+    def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        progress = checkpoint.get("loops", {}).get("fit_loop", {}).get("epoch_progress", {}).get("current", {})
+        # Epochs whose training batches are done; the resumed run's next epoch has this index.
+        self._resume_epoch = int(progress.get("processed", int(checkpoint.get("epoch", -1)) + 1))
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._resume_epoch is not None:
+            self._reseed(trainer, self._resume_epoch)
+            self._resume_epoch = None
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        # Lightning creates the epoch's DataLoader iterator after this hook, so the sampler's
-        # shuffle and the workers' base seed are drawn from the RNG state set here.
-        seed_everything(self.seed + trainer.current_epoch + 1000 * trainer.global_rank, workers=True, verbose=False)
+        if self._seeded_epoch != trainer.current_epoch:
+            self._reseed(trainer, trainer.current_epoch)
 
 
 class TensorBoardSamples(L.Callback):

@@ -29,7 +29,8 @@ def _one_line(error: BaseException) -> str:
     text = str(error).strip()
     if isinstance(error, HydraException | OmegaConfBaseException):
         # Hydra's and OmegaConf's messages carry the key and the reason on the first lines.
-        lines = [line.strip() for line in text.splitlines() if line.strip() and not line.startswith("    full_key")]
+        lines = [line.strip() for line in text.splitlines() if line.strip()]
+        lines = [line for line in lines if not line.startswith(("full_key:", "object_type=", "reference_type="))]
         text = "; ".join(lines[:2])
     cause = error.__cause__ or error.__context__
     if isinstance(error, HydraException) and isinstance(cause, USER_ERRORS) and not isinstance(cause, HydraException):
