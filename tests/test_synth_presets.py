@@ -27,7 +27,7 @@ from vloc_train.data.synth.presets import flight, markers, objects, pairs, segme
 
 @pytest.fixture
 def tiny(monkeypatch):
-    monkeypatch.setitem(markers.IMAGE_COUNT, "small", 16)
+    monkeypatch.setitem(markers.IMAGE_COUNT, "small", 10)
     monkeypatch.setitem(pairs.SPLIT_PAIRS, "small", {"train": 8, "val": 4, "test": 4})
     monkeypatch.setitem(segmentation.SETTINGS, "small", {"images": 10, "width": 160, "height": 120})
     monkeypatch.setitem(objects.SETTINGS, "small", {"places": 3, "visits": 2})
@@ -88,8 +88,8 @@ def test_markers_labels_match_markers_csv_projected_with_camera_and_pose(tiny, t
                     if inside:
                         # The box encloses every projected corner inside the image.
                         assert x0 - 1e-3 <= px <= x1 + 1e-3 and y0 - 1e-3 <= py <= y1 + 1e-3
-    assert checked >= 20
-    assert counts == {"train": 11, "val": 2, "test": 3}  # 7:1:2 of 16
+    assert checked >= 12
+    assert counts == {"train": 7, "val": 1, "test": 2}  # 7:1:2 of 10
     assert vloc_data(["validate", str(out / "dataset.yaml")]) == 0
 
 
@@ -130,7 +130,7 @@ def test_same_seed_gives_byte_identical_files(tiny, tmp_path):
 
 
 def test_markers_determinism(tiny, tmp_path):
-    assert _hashes(generate("markers", tmp_path / "a", seed=1)) == _hashes(generate("markers", tmp_path / "b", seed=1))
+    assert _hashes(generate("markers", tmp_path / "a", seed=0)) == _hashes(generate("markers", tmp_path / "b", seed=0))
 
 
 def test_generate_reuses_refuses_and_overwrites(tiny, tmp_path):

@@ -127,5 +127,10 @@ def max_ray_radius(camera: CameraModel) -> float:
     ``cv2.projectPoints`` can fold far-off points back into the image, so callers treat such
     points as outside the view.
     """
-    rays = pixel_rays(camera)
+    return _max_radius_for_key(_camera_key(camera))
+
+
+@lru_cache(maxsize=8)
+def _max_radius_for_key(key: tuple) -> float:
+    rays = _rays_for_key(key)
     return float(np.sqrt((rays[..., 0] ** 2 + rays[..., 1] ** 2).max()))

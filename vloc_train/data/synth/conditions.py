@@ -76,19 +76,23 @@ def temperature_gains(kelvin: float) -> np.ndarray:
 
 def apply_condition(image_bgr: np.ndarray, condition: Condition) -> np.ndarray:
     """The image as the camera would have taken it under ``condition`` (uint8 BGR in and out)."""
-    image = image_bgr.astype(np.float32) / 255.0
-    image = image * temperature_gains(condition.temperature_k) * condition.brightness
-    image = np.power(np.clip(image, 0.0, 1.0), condition.gamma)
-    image = image * 255.0
+    # Exposure, white balance and gamma act per channel value: one lookup table does all three.
+    levels = np.arange(256, dtype=np.float64) / 255.0
+    tables = [np.clip(levels * gain * condition.brightness, 0.0, 1.0) ** condition.gamma * 255.0
+              for gain in temperature_gains(condition.temperature_k)]
+    table = np.round(np.stack(tables, axis=-1)).astype(np.uint8).reshape(256, 1, 3)
+    out = cv2.LUT(np.ascontiguousarray(image_bgr), table)
     if condition.motion_blur_px >= 1.0:
-        image = cv2.filter2D(image, -1, motion_kernel(condition.motion_blur_px, condition.motion_blur_deg),
-                             borderType=cv2.BORDER_REFLECT_101)
+        out = cv2.filter2D(out, -1, motion_kernel(condition.motion_blur_px, condition.motion_blur_deg),
+                           borderType=cv2.BORDER_REFLECT_101)
     if condition.gaussian_blur_sigma > 0:
-        image = cv2.GaussianBlur(image, (0, 0), condition.gaussian_blur_sigma, borderType=cv2.BORDER_REFLECT_101)
+        out = cv2.GaussianBlur(out, (0, 0), condition.gaussian_blur_sigma, borderType=cv2.BORDER_REFLECT_101)
     if condition.noise_sigma > 0:
-        noise = np.random.default_rng(condition.noise_seed).standard_normal(image.shape, dtype=np.float32)
-        image = image + noise * condition.noise_sigma
-    out = np.clip(image + 0.5, 0, 255).astype(np.uint8)
+        # Seeded per image; integer noise keeps this cheap (it runs on every image).
+        noise = np.random.default_rng(condition.noise_seed).standard_normal(out.shape, dtype=np.float32)
+        noisy = out.astype(np.int16)
+        noisy += np.round(noise * condition.noise_sigma).astype(np.int16)
+        out = np.clip(noisy, 0, 255).astype(np.uint8)
     if condition.jpeg_quality > 0:
         ok, encoded = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(condition.jpeg_quality)])
         if ok:

@@ -86,10 +86,14 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
     classes = cv2.remap(world.class_map, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101)
     image = _sample_orthophoto(world, camera, pose, map_x, map_y, depth, hit)
     dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
-    view = view_bounds(ground_x, ground_y, hit)
-    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, hit, view)
-    for obj in dynamic:
-        if _near(view, obj.x, obj.y, max(obj.length_m, obj.width_m)):
+    marker_radii = [sheet_geometry(m)[1] * math.sqrt(2.0) for m in world.markers]
+    near_markers = possibly_in_view(camera, pose, [(m.x, m.y) for m in world.markers], marker_radii)
+    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, hit,
+                  [m for m, near in zip(world.markers, near_markers) if near])
+    near_objects = possibly_in_view(camera, pose, [(o.x, o.y) for o in dynamic],
+                                    [0.5 * math.hypot(o.length_m, o.width_m) for o in dynamic])
+    for obj, near in zip(dynamic, near_objects):
+        if near:
             _draw_dynamic(camera, pose, image, classes, ground_x, ground_y, hit, obj)
     sky = ~hit
     if sky.any():
@@ -98,49 +102,70 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
     return Render(image, classes, depth.astype(np.float32), ground_x, ground_y, hit, pose.copy(), list(dynamic))
 
 
-def view_bounds(ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray) -> tuple[float, float, float, float] | None:
-    """Ground box (x0, y0, x1, y1) seen by the image, from a sparse grid plus the border, or None."""
-    rows = np.unique(np.r_[np.arange(0, hit.shape[0], 8), hit.shape[0] - 1])
-    cols = np.unique(np.r_[np.arange(0, hit.shape[1], 8), hit.shape[1] - 1])
-    sample_hit = hit[np.ix_(rows, cols)]
-    if not sample_hit.any():
-        return None
-    gx, gy = ground_x[np.ix_(rows, cols)][sample_hit], ground_y[np.ix_(rows, cols)][sample_hit]
-    spacing = 9.0 * max(float(np.abs(np.diff(ground_x[rows][:, cols], axis=1)).max(initial=0.0)),
-                        float(np.abs(np.diff(ground_y[rows][:, cols], axis=0)).max(initial=0.0)), 0.0)
-    return float(gx.min()) - spacing, float(gy.min()) - spacing, float(gx.max()) + spacing, float(gy.max()) + spacing
+def possibly_in_view(camera: CameraModel, pose: np.ndarray, centres_xy: list[tuple[float, float]],
+                     radii_m: list[float]) -> np.ndarray:
+    """Cheap conservative cull: which ground discs (centre, radius) may show in the image.
 
-
-def _near(view: tuple[float, float, float, float] | None, x: float, y: float, radius: float) -> bool:
-    if view is None:
-        return False
-    return view[0] - radius <= x <= view[2] + radius and view[1] - radius <= y <= view[3] + radius
+    One projection for all of them; a disc is kept when its projected centre lies within its
+    projected radius (plus margin) of the frame, or when it is too close for that estimate.
+    """
+    if not centres_xy:
+        return np.zeros(0, bool)
+    centres = np.column_stack([np.asarray(centres_xy, dtype=np.float64), np.zeros(len(centres_xy))])
+    radii = np.asarray(radii_m, dtype=np.float64)
+    points_camera = (centres - pose[:3, 3]) @ pose[:3, :3]
+    depth = points_camera[:, 2]
+    close = depth < 3.0 * radii + 0.5
+    usable = within_model(camera, pose, centres) & ~close
+    keep = close & (depth > -radii)
+    if usable.any():
+        pixels, _ = project_points(camera, pose, centres[usable])
+        reach = radii[usable] * max(camera.fx, camera.fy) / depth[usable] * 1.5 + 4.0
+        inside = ((pixels[:, 0] >= -reach) & (pixels[:, 0] <= camera.image_width + reach)
+                  & (pixels[:, 1] >= -reach) & (pixels[:, 1] <= camera.image_height + reach))
+        keep[np.nonzero(usable)[0]] = inside
+    return keep
 
 
 def _sample_orthophoto(world: World, camera: CameraModel, pose: np.ndarray, map_x: np.ndarray, map_y: np.ndarray,
                        depth: np.ndarray, hit: np.ndarray) -> np.ndarray:
-    rays = pixel_rays(camera)
-    # Ground size of a pixel (geometric mean of its two sides, t |d|^1.5 / (f sqrt|d_z|)) in orthophoto px picks
-    # the pyramid level per pixel, so oblique views neither alias nor blur the near field.
-    direction_z = np.abs(rays @ pose[:3, 2].astype(np.float32)) + 1e-6
-    squared = _squared_norms(camera)
-    footprint = depth.astype(np.float32) * squared ** 0.75 / (np.sqrt(direction_z) * min(camera.fx, camera.fy) * world.resolution_m)
+    level = _pyramid_levels(world, camera, pose, depth, hit)
+    valid = level[hit] if hit.any() else np.zeros(1, np.float32)
+    lowest, highest = int(math.floor(valid.min())), int(math.ceil(valid.max()))
+    if highest - lowest == 0 or float(valid.max() - valid.min()) < 0.25:
+        return _remap_level(world, int(round(float(np.median(valid)))), map_x, map_y)
+    # Trilinear filtering as a chain of two-image blends: after step k every pixel whose level
+    # is below k holds its final mix, and the others hold level k.
+    result = _remap_level(world, lowest, map_x, map_y)
+    for index in range(lowest + 1, highest + 1):
+        weight = np.clip(level - (index - 1), 0.0, 1.0)
+        result = cv2.blendLinear(result, _remap_level(world, index, map_x, map_y), 1.0 - weight, weight)
+    return result
+
+
+def _pyramid_levels(world: World, camera: CameraModel, pose: np.ndarray, depth: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """Per-pixel pyramid level (float) for a render, from the ground size of each pixel.
+
+    The ground size of a pixel (geometric mean of its two sides, t |d|^1.5 / (f sqrt|d_z|)) in
+    orthophoto pixels, log2. It varies smoothly, so it is computed on a coarse grid and
+    interpolated.
+    """
+    step = 8
+    rays = pixel_rays(camera)[::step, ::step]
+    coarse_depth = depth[::step, ::step].astype(np.float32)
+    direction_z = np.abs(rays @ pose[:3, 2]).astype(np.float32) + 1e-6
+    squared = np.einsum("hwc,hwc->hw", rays, rays).astype(np.float32)
+    footprint = coarse_depth * squared ** 0.75 / (np.sqrt(direction_z) * min(camera.fx, camera.fy) * world.resolution_m)
     top = len(world.pyramid) - 1.0
-    level = np.clip(np.log2(np.maximum(footprint, 1e-6), dtype=np.float32), 0.0, top)
-    if hit.any():
-        lowest, highest = int(math.floor(level[hit].min())), int(math.ceil(level[hit].max()))
-    else:
-        lowest = highest = 0
-    if highest - lowest == 0 or (level[hit].max() - level[hit].min()) < 0.25:
-        index = int(round(float(np.median(level[hit])))) if hit.any() else 0
-        return _remap_level(world, index, map_x, map_y)
-    result = np.zeros(map_x.shape + (3,), np.float32)
-    for index in range(lowest, highest + 1):
-        weight = np.maximum(0.0, 1.0 - np.abs(level - index))
-        if weight.max() <= 0:
-            continue
-        result += _remap_level(world, index, map_x, map_y).astype(np.float32) * weight[..., None]
-    return cv2.convertScaleAbs(result)
+    coarse = np.clip(np.log2(np.maximum(footprint, 1e-6)), 0.0, top).astype(np.float32)
+    # Sky samples have depth 0: give them their neighbours' level so the interpolation stays smooth.
+    coarse_hit = hit[::step, ::step]
+    if coarse_hit.any() and not coarse_hit.all():
+        coarse[~coarse_hit] = float(coarse[coarse_hit].max())
+    height, width = depth.shape
+    full = cv2.resize(coarse, (coarse.shape[1] * step, coarse.shape[0] * step), interpolation=cv2.INTER_LINEAR)
+    return np.ascontiguousarray(full[:height, :width]) if full.shape[0] >= height and full.shape[1] >= width else \
+        cv2.resize(coarse, (width, height), interpolation=cv2.INTER_LINEAR)
 
 
 def _squared_norms(camera: CameraModel) -> np.ndarray:
@@ -186,12 +211,9 @@ def _bbox_of(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, pa
 
 
 def _draw_markers(world: World, camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
-                  ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray,
-                  view: tuple[float, float, float, float] | None) -> None:
-    for marker in world.markers:
+                  ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray, markers: list) -> None:
+    for marker in markers:
         half, sheet_half = sheet_geometry(marker)
-        if not _near(view, marker.x, marker.y, sheet_half * 1.5):
-            continue
         sheet = type(marker)(marker.id, marker.x, marker.y, marker.z, 2 * sheet_half, marker.yaw_deg)
         box = _bbox_of(camera, pose, _densify(sheet.corners_world()))
         if box is None:
@@ -280,8 +302,7 @@ def _sky_colour(camera: CameraModel, pose: np.ndarray) -> np.ndarray:
 
 def _densify(corners: np.ndarray, per_side: int = 8) -> np.ndarray:
     """Points along a closed polygon's edges: distortion bends straight edges in the image."""
-    points = []
-    for a, b in zip(corners, np.roll(corners, -1, axis=0)):
-        for t in np.linspace(0.0, 1.0, per_side, endpoint=False):
-            points.append(a + (b - a) * t)
-    return np.asarray(points)
+    corners = np.asarray(corners, dtype=np.float64)
+    t = (np.arange(per_side) / per_side)[None, :, None]
+    following = np.roll(corners, -1, axis=0)
+    return (corners[:, None, :] + (following - corners)[:, None, :] * t).reshape(-1, corners.shape[1])

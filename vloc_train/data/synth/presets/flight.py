@@ -21,7 +21,7 @@ from vloc_runtime.formats import write_tum
 from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import Condition, apply_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import write_csv, write_png, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_yaml
 from vloc_train.data.synth.presets._common import (
     camera_record,
     header,
@@ -57,6 +57,11 @@ def _pass_condition(time_of_day: str, frame_seed: int) -> Condition:
 
 
 def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    with BackgroundWriter() as writer:
+        _write(out, seed, size, progress, writer)
+
+
+def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])
@@ -94,7 +99,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
                 condition = _pass_condition(time_of_day, frame_seed)
                 view = render(world, camera, pose, visit=visit)
                 image_name = f"{index:06d}.png"
-                write_png(folder / "images" / image_name, apply_condition(view.image, condition))
+                writer.png(folder / "images" / image_name, apply_condition(view.image, condition))
                 meta.append([image_name, f"{trajectory.timestamps[index]:.4f}", f"{samples.distances_m[index]:.4f}",
                              time_of_day, visit, frame_seed])
                 progress.advance()

@@ -23,7 +23,7 @@ from vloc_runtime.formats import Trajectory, write_markers_csv, write_tum
 from vloc_train.data.synth.camera import camera_pose, default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import write_csv, write_png, write_text, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
 from vloc_train.data.synth.labels import MIN_VISIBLE, format_voc, format_yolo_pose, marker_labels
 from vloc_train.data.synth.markers import marker_names
 from vloc_train.data.synth.presets._common import (
@@ -47,6 +47,11 @@ ROLL_SPREAD_DEG = 3.0
 
 
 def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    with BackgroundWriter() as writer:
+        _write(out, seed, size, progress, writer)
+
+
+def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     world = preset_world(seed)
     camera = default_camera()
     rng = np.random.default_rng(np.random.SeedSequence([seed, 2000]))
@@ -73,7 +78,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
         condition = random_condition(rng, 1.0)
         labels = marker_labels(world, camera, view, MIN_VISIBLE)
         stem = f"{frame:06d}"
-        write_png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
+        writer.png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
         write_text(out / "labels" / split / f"{stem}.txt", format_yolo_pose(labels, camera.image_width, camera.image_height))
         write_text(out / "voc" / split / f"{stem}.xml",
                    format_voc(f"{stem}.png", labels, names, camera.image_width, camera.image_height))

@@ -23,7 +23,7 @@ from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import camera_pose, default_camera
 from vloc_train.data.synth.conditions import TIMES_OF_DAY, apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import write_csv, write_png, write_text, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
 from vloc_train.data.synth.labels import BOX_CLASSES, BOX_NAMES, MIN_VISIBLE, format_yolo_boxes, object_labels
 from vloc_train.data.synth.presets._common import (
     META_CONDITION_FIELDS,
@@ -45,6 +45,11 @@ YAW_JITTER_DEG = 10.0
 
 
 def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    with BackgroundWriter() as writer:
+        _write(out, seed, size, progress, writer)
+
+
+def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera()
@@ -75,7 +80,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
             condition = random_condition(rng, 0.5, time_of_day=times[(place_id + visit) % len(times)])
             labels = object_labels(world, camera, view, MIN_VISIBLE)
             stem = f"p{place_id:04d}_v{visit:02d}"
-            write_png(out / "images" / f"{stem}.png", apply_condition(view.image, condition))
+            writer.png(out / "images" / f"{stem}.png", apply_condition(view.image, condition))
             write_text(out / "labels" / f"{stem}.txt", format_yolo_boxes(labels, camera.image_width, camera.image_height))
             for label in labels:
                 box_counts[label.class_id] += 1

@@ -24,7 +24,7 @@ import numpy as np
 from vloc_train.data.synth.camera import camera_pose, default_camera
 from vloc_train.data.synth.conditions import TIMES_OF_DAY, apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import write_csv, write_png, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_yaml
 from vloc_train.data.synth.presets._common import (
     META_CONDITION_FIELDS,
     camera_record,
@@ -123,6 +123,11 @@ class _PlaceSampler:
 
 
 def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    with BackgroundWriter() as writer:
+        _write(out, seed, size, progress, writer)
+
+
+def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     world = preset_world(seed)
     camera = default_camera(IMAGE_SIZE, IMAGE_SIZE, horizontal_fov_deg=60.0)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1000]))
@@ -153,7 +158,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
                 visit = int(rng.integers(0, 1 << 30))
                 view = render(world, camera, place.pose(), visit=visit)
                 name = f"images/{split}_{index:05d}_{suffix}.png"
-                write_png(out / name, apply_condition(view.image, condition))
+                writer.png(out / name, apply_condition(view.image, condition))
                 record = condition.as_record()
                 condition_rows.append([name, f"{place.x:.4f}", f"{place.y:.4f}", f"{place.altitude_m:.4f}",
                                        f"{place.yaw_deg:.3f}", f"{place.tilt_deg:.3f}", visit]

@@ -22,7 +22,7 @@ from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import camera_pose, default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import write_csv, write_depth_png, write_png, write_text, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
 from vloc_train.data.synth.labels import BOX_NAMES, MIN_VISIBLE, format_yolo_boxes, object_labels
 from vloc_train.data.synth.presets._common import (
     META_CONDITION_FIELDS,
@@ -45,6 +45,11 @@ DEPTH_SCALE = 1000
 
 
 def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
+    with BackgroundWriter() as writer:
+        _write(out, seed, size, progress, writer)
+
+
+def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])
@@ -72,9 +77,9 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
         condition = random_condition(rng, 0.8)
         labels = object_labels(world, camera, view, MIN_VISIBLE)
         stem = f"{frame:06d}"
-        write_png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
-        write_png(out / "masks" / split / f"{stem}.png", view.classes)
-        write_depth_png(out / "depth" / split / f"{stem}.png", view.depth, DEPTH_SCALE)
+        writer.png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
+        writer.png(out / "masks" / split / f"{stem}.png", view.classes)
+        writer.depth_png(out / "depth" / split / f"{stem}.png", view.depth, DEPTH_SCALE)
         write_text(out / "labels" / split / f"{stem}.txt", format_yolo_boxes(labels, camera.image_width, camera.image_height))
         pixel_counts += np.bincount(view.classes.reshape(-1), minlength=len(C.CLASS_NAMES))[: len(C.CLASS_NAMES)]
         for label in labels:
