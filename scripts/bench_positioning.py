@@ -132,6 +132,34 @@ def bench_model(
     }
 
 
+def bench_pnp_on_labels(data: Path, positioner: MarkerPositioner, repeats: int = 3) -> dict | None:
+    """PnP cost alone with the ground-truth boxes of the test split (real marker counts per frame)."""
+    from vloc_runtime.positioning import read_marker_labels
+
+    paths = sorted((data / "images" / "test").glob("*.png"))
+    if not paths:
+        return None
+    camera = positioner.camera
+    frames = [
+        (
+            cv2.imread(str(p), cv2.IMREAD_COLOR),
+            read_marker_labels(
+                data / "labels" / "test" / f"{p.stem}.txt", camera.image_width, camera.image_height
+            ),
+        )
+        for p in paths
+    ]
+    timings, markers = [], []
+    for _ in range(repeats):
+        for image, observations in frames:
+            start = time.perf_counter()
+            positioner.estimate(observations, image)
+            timings.append(1000.0 * (time.perf_counter() - start))
+            markers.append(len(observations))
+    return {"latency_ms_pnp_mean": statistics.fmean(timings), "latency_ms_pnp_p95": float(np.percentile(timings, 95)),
+            "markers_per_frame_mean": statistics.fmean(markers), "frames": len(frames)}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -204,7 +232,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{result['model']}: imgsz {result['imgsz']} -> {result['fps']:.1f} FPS "
                   f"(pre {result['latency_ms_pre']:.2f} + infer {result['latency_ms_infer']:.2f} + post "
                   f"{result['latency_ms_post']:.2f} + pnp {result['latency_ms_pnp']:.2f} ms)", file=sys.stderr)  # fmt: skip
+    pnp_on_labels = bench_pnp_on_labels(args.data, positioner) if args.data.is_dir() else None
     report = {
+        "pnp_with_ground_truth_boxes": pnp_on_labels,
         "keypoints": args.keypoints,
         "threads": args.threads,
         "cpu_count": os.cpu_count(),

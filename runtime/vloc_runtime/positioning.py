@@ -29,7 +29,6 @@ Degenerate frames get a status and no pose; the caller goes on with the next fra
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +39,9 @@ import numpy as np
 
 from vloc_runtime.formats import CameraModel, FormatError, Marker
 from vloc_runtime.geometry import rotation_to_quaternion
+
+# Levenberg-Marquardt stops after 20 steps or when the update is tiny (OpenCV's default, explicit).
+_LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 20, 1e-10)
 
 KEYPOINT_MODES = ("box-centre", "refined", "label-corners")
 
@@ -254,21 +256,20 @@ def _refine_edges(
             roi, samples[..., 0].astype(np.float32), samples[..., 1].astype(np.float32), cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_REPLICATE,
         )  # fmt: skip
-        edge_points = []
-        for base, profile in zip(bases, profiles):
-            dark, bright = (
-                float(profile[: len(profile) // 3].mean()),
-                float(profile[-(len(profile) // 3) :].mean()),
-            )
-            if bright - dark < 20:
-                continue  # no clear dark-to-light edge here (occlusion, glare)
-            level = (dark + bright) / 2
-            above = np.nonzero(profile >= level)[0]
-            if not len(above) or above[0] == 0:
-                continue
-            k = int(above[0])
-            fraction = (level - profile[k - 1]) / max(profile[k] - profile[k - 1], 1e-6)
-            edge_points.append(base + (steps[k - 1] + fraction * (steps[k] - steps[k - 1])) * normal)
+        third = max(len(steps) // 3, 1)
+        dark = profiles[:, :third].mean(axis=1)
+        bright = profiles[:, -third:].mean(axis=1)
+        level = (dark + bright) / 2
+        above = profiles >= level[:, None]
+        first = np.argmax(above, axis=1)
+        # A clear dark-to-light step (not occluded, not glare) that starts dark.
+        usable = (bright - dark >= 20) & above.any(axis=1) & (first > 0)
+        rows = np.nonzero(usable)[0]
+        k = first[rows]
+        before, after = profiles[rows, k - 1], profiles[rows, k]
+        fraction = (level[rows] - before) / np.maximum(after - before, 1e-6)
+        shift = steps[k - 1] + fraction * (steps[k] - steps[k - 1])
+        edge_points = bases[rows] + shift[:, None] * normal[None, :]
         if len(edge_points) < 3:
             return None
         points = np.asarray(edge_points)
@@ -409,9 +410,13 @@ class MarkerPositioner:
     # ---- PnP ---------------------------------------------------------------------
 
     def _solve(
-        self, object_points: np.ndarray, image_points: np.ndarray
+        self, object_points: np.ndarray, image_points: np.ndarray, refine: bool = True
     ) -> tuple[np.ndarray, np.ndarray, str] | None:
-        """Best pose for the points (camera above ground, points in front), LM-refined; None when none qualifies."""
+        """Best pose for the points (camera above ground, points in front), LM-refined; None when none qualifies.
+
+        ``refine=False`` skips Levenberg-Marquardt: enough to rank hypotheses (corner labellings,
+        leave-one-out), and several times cheaper.
+        """
         planar = are_coplanar(object_points)
         flag_name = "SOLVEPNP_IPPE" if planar else "SOLVEPNP_SQPNP"
         flag = getattr(cv2, flag_name)
@@ -424,16 +429,18 @@ class MarkerPositioner:
         candidates = []
         for rvec, tvec in zip(rvecs[:count], tvecs[:count]):
             rvec, tvec = rvec.reshape(3, 1).astype(np.float64), tvec.reshape(3, 1).astype(np.float64)
-            rvec, tvec = cv2.solvePnPRefineLM(
-                object_points, image_points, self._matrix, self._distortion, rvec, tvec
-            )
             error = self._reprojection_rms(object_points, image_points, rvec, tvec)
             candidates.append((not self._physically_valid(object_points, rvec, tvec), error, rvec, tvec))
         if not candidates:
             return None
+        # IPPE's two solutions differ by a flip; rank them first, then polish only the winner.
         candidates.sort(key=lambda item: (item[0], item[1]))
         _, _, rvec, tvec = candidates[0]
-        return rvec.reshape(3), tvec.reshape(3), f"{flag_name}+LM"
+        if refine:
+            rvec, tvec = cv2.solvePnPRefineLM(
+                object_points, image_points, self._matrix, self._distortion, rvec, tvec, _LM_CRITERIA
+            )
+        return rvec.reshape(3), tvec.reshape(3), f"{flag_name}+LM" if refine else flag_name
 
     def _physically_valid(self, object_points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> bool:
         rotation, _ = cv2.Rodrigues(rvec)
@@ -478,7 +485,7 @@ class MarkerPositioner:
             centres_world = np.array([p.marker.center for p in points])
             centres_image = np.array([p.centre for p in points])
             if not are_collinear(centres_world):
-                first = self._solve(centres_world, centres_image)
+                first = self._solve(centres_world, centres_image, refine=False)
                 if first is not None:
                     rvec, tvec, _ = first
                     for index in unordered:
@@ -491,13 +498,28 @@ class MarkerPositioner:
                     return shifts
         if len(unordered) == len(points) == 1:
             return None  # one symmetric square: four equally good poses
+        # Hypothesise the labelling of the largest marker (4 choices); its pose alone predicts
+        # the others' corners, which fixes their labelling; keep the hypothesis that fits best.
+        # 4 solves instead of 4^k for k markers.
+        anchor = max(unordered, key=lambda i: abs(_signed_area(points[i].corners)))
         best, best_error = None, math.inf
-        for combination in itertools.product(range(4), repeat=len(unordered)):
+        for anchor_shift in range(4):
+            anchor_image = np.roll(points[anchor].corners, -anchor_shift, axis=0)
+            first = self._solve(points[anchor].marker.corners_world(), anchor_image, refine=False)
+            if first is None:
+                continue
             trial = list(shifts)
-            for index, shift in zip(unordered, combination):
-                trial[index] = shift
+            trial[anchor] = anchor_shift
+            for index in unordered:
+                if index == anchor:
+                    continue
+                predicted = self._project(points[index].marker.corners_world(), first[0], first[1])
+                costs = [
+                    np.sum((np.roll(points[index].corners, -s, axis=0) - predicted) ** 2) for s in range(4)
+                ]
+                trial[index] = int(np.argmin(costs))
             world, image = self._correspondences(points, trial)
-            solved = self._solve(world, image)
+            solved = self._solve(world, image, refine=False)
             if solved is None or not self._physically_valid(world, *(v.reshape(3, 1) for v in solved[:2])):
                 continue
             error = self._reprojection_rms(world, image, solved[0], solved[1])
@@ -566,9 +588,13 @@ class MarkerPositioner:
         owners = np.concatenate([np.full(1 + (0 if p.corners is None else 4), p.marker.id) for p in points])
         for _ in range(2):
             kept_ids = sorted(set(owners[inlier_mask].tolist()))
-            if len(kept_ids) < 3:
+            # Markers that agree to within a pixel need no check (and it costs a solve per marker).
+            if (
+                len(kept_ids) < 3
+                or self._reprojection_rms(world[inlier_mask], image[inlier_mask], *solved[:2]) <= 1.0
+            ):
                 break
-            worst, worst_residual, worst_pose = None, 0.0, None
+            worst, worst_residual = None, 0.0
             for marker_id in kept_ids:
                 others = inlier_mask & (owners != marker_id)
                 if others.sum() < self.min_points or are_collinear(world[others]):
@@ -585,11 +611,16 @@ class MarkerPositioner:
                     and remaining <= 0.5 * self.outlier_marker_px
                 ):
                     if residual > worst_residual:
-                        worst, worst_residual, worst_pose = marker_id, residual, pose
+                        worst, worst_residual = marker_id, residual
             if worst is None:
                 break
+            final = self._solve(
+                world[inlier_mask & (owners != worst)], image[inlier_mask & (owners != worst)]
+            )
+            if final is None:
+                break
             inlier_mask = inlier_mask & (owners != worst)
-            solved = worst_pose
+            solved = final
             used = [i for i in used if i != worst]
             method_prefix += "drop+"
         world_in, image_in = world[inlier_mask], image[inlier_mask]
