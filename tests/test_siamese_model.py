@@ -86,3 +86,14 @@ def test_branches_share_weights() -> None:
         embedding_a, embedding_b, distance = network(x, x)
     torch.testing.assert_close(embedding_a, embedding_b)
     assert float(distance.max()) < 1e-5
+
+
+def test_per_image_normalisation_removes_illumination() -> None:
+    branch = EmbeddingBranch("alexnet", embedding_dim=8, input_norm="per_image").eval()
+    image = torch.rand(1, 3, 96, 96) * 0.5
+    with torch.no_grad():
+        # A global gain and offset per channel (another time of day) leaves the embedding unchanged.
+        relit = image * torch.tensor([1.5, 1.2, 0.9]).view(1, 3, 1, 1) + 0.1
+        torch.testing.assert_close(branch(relit), branch(image), atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="per_image"):
+        EmbeddingBranch("alexnet", input_norm="global")

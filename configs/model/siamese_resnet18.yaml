@@ -16,7 +16,12 @@ warmup_epochs: 0
 min_lr_ratio: 0.01
 # Must match the datamodule's image size.
 input_size: ${oc.select:data.image_size,224}
+# per_image: each image standardised by its own channel mean/std (illumination invariance);
+# fixed: (x - mean) / std with the values below. Applied inside the network (and the ONNX file).
+input_norm: per_image
 mean: null
 std: null
 # The validation threshold maximises: accuracy | f1 | youden
 threshold_criterion: accuracy
+# BatchNorm momentum for every BN layer (null: the backbone's own; 0.03 in the YOLO blocks).
+bn_momentum: null

@@ -42,8 +42,15 @@ class SiameseModule(VlocModule):
         lr, momentum, weight_decay: SGD (the paper: lr 0.1).
         scheduler: "cosine" (per epoch, to lr * min_lr_ratio) or "none".
         input_size: [height, width]; must match the datamodule's image_size.
-        mean, std: optional input normalisation, applied inside the network (so in the ONNX file too).
+        input_norm: "per_image" (each image standardised by its own channel mean/std: removes
+            illumination and colour casts) or "fixed" (``mean``/``std``); inside the network, so
+            in the ONNX file too. The paper does not say; per_image is this project's default.
+        mean, std: the "fixed" normalisation (default 0 and 1: plain RGB in [0, 1]).
         threshold_criterion: what the validation threshold maximises (accuracy | f1 | youden).
+        bn_momentum: BatchNorm running-statistics momentum for every BN layer (None: the
+            backbone's own, 0.03 for YOLO blocks). Short CPU runs need a faster one (e.g. 0.1):
+            with few steps, slow running statistics leave eval-mode features off-scale, the
+            sigmoid head saturates and every validation distance collapses towards 0.
     """
 
     task = "siamese"
@@ -69,6 +76,8 @@ class SiameseModule(VlocModule):
         std: list[float] | None = None,
         threshold_criterion: str = "accuracy",
         yolo_scale: str = "s",
+        bn_momentum: float | None = None,
+        input_norm: str = "per_image",
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -82,7 +91,13 @@ class SiameseModule(VlocModule):
         self.input_size = (int(size[0]), int(size[1]))
         self.mean = list(mean) if mean is not None else [0.0, 0.0, 0.0]
         self.std = list(std) if std is not None else [1.0, 1.0, 1.0]
-        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale)
+        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale, input_norm)
+        if bn_momentum is not None:
+            if not 0.0 < bn_momentum <= 1.0:
+                raise ValueError(f"bn_momentum must be in (0, 1], got {bn_momentum}")
+            for layer in self.network.modules():
+                if isinstance(layer, nn.modules.batchnorm._BatchNorm):
+                    layer.momentum = bn_momentum
         # NaN until the first validation epoch chooses it; saved in every checkpoint.
         self.register_buffer("distance_threshold", torch.tensor(float("nan"), dtype=torch.float64))
         self._outputs: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {stage: [] for stage in STAGES}
@@ -201,10 +216,15 @@ class SiameseModule(VlocModule):
             "distance": self.hparams.distance,
             "distance_threshold": repr(threshold),
             "input_size": json.dumps(list(self.input_size)),
-            "normalisation": json.dumps({"scale": 1.0 / 255.0, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
+            "normalisation": json.dumps({"scale": 1.0 / 255.0, "mode": self.hparams.input_norm, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
             "backbone": self.hparams.backbone,
             "threshold_criterion": self.hparams.threshold_criterion,
         }
+
+    def prepare_untrained_export(self) -> None:
+        # vloc-bench exports untrained models: half the margin stands in for the validation threshold.
+        if not math.isfinite(float(self.distance_threshold)):
+            self.distance_threshold.fill_(0.5 * float(self.hparams.margin))
 
     # ------------------------------------------------------------------ plots
     def _figures(self, stage: str) -> dict:

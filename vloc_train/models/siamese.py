@@ -79,17 +79,32 @@ class EmbeddingHead(nn.Module):
         return self.sigmoid(self.linear(self.flatten(self.pool(features))))
 
 
-class InputNormalize(nn.Module):
-    """(x - mean) / std on RGB images in [0, 1], inside the network so the ONNX file carries it."""
+INPUT_NORMS = ("fixed", "per_image")
 
-    def __init__(self, mean: list[float], std: list[float]):
+
+class InputNormalize(nn.Module):
+    """Input normalisation inside the network, so the ONNX file carries it.
+
+    ``fixed``: (x - mean) / std with given per-channel values. ``per_image``: each image's
+    channels standardised by their own mean and std, which removes global illumination and
+    colour casts (time of day, season) before the first convolution.
+    """
+
+    def __init__(self, mean: list[float], std: list[float], mode: str = "fixed"):
         super().__init__()
+        if mode not in INPUT_NORMS:
+            raise ValueError(f"unknown input normalisation {mode!r}; choose from {', '.join(INPUT_NORMS)}")
         if len(mean) != 3 or len(std) != 3 or any(value <= 0 for value in std):
             raise ValueError(f"normalisation needs 3 means and 3 positive stds, got mean={mean} std={std}")
+        self.mode = mode
         self.register_buffer("mean", torch.tensor(mean, dtype=torch.float32).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(std, dtype=torch.float32).view(1, 3, 1, 1))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.mode == "per_image":
+            mean = x.mean(dim=(2, 3), keepdim=True)
+            std = torch.sqrt(((x - mean) ** 2).mean(dim=(2, 3), keepdim=True) + 1e-6)
+            return (x - mean) / std
         return (x - self.mean) / self.std
 
 
@@ -103,10 +118,11 @@ class EmbeddingBranch(nn.Module):
         mean: list[float] | None = None,
         std: list[float] | None = None,
         yolo_scale: str = "s",
+        input_norm: str = "fixed",
     ):
         super().__init__()
         self.backbone_name = backbone
-        self.normalize = InputNormalize(mean or [0.0, 0.0, 0.0], std or [1.0, 1.0, 1.0])
+        self.normalize = InputNormalize(mean or [0.0, 0.0, 0.0], std or [1.0, 1.0, 1.0], input_norm)
         self.backbone, self.feature_channels = build_backbone(backbone, yolo_scale)
         self.head = EmbeddingHead(self.feature_channels, embedding_dim)
         self.embedding_dim = embedding_dim
@@ -140,11 +156,12 @@ class SiameseNetwork(nn.Module):
         mean: list[float] | None = None,
         std: list[float] | None = None,
         yolo_scale: str = "s",
+        input_norm: str = "fixed",
     ):
         super().__init__()
         if distance not in DISTANCES:
             raise ValueError(f"unknown distance {distance!r}; choose from {', '.join(DISTANCES)}")
-        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale)
+        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale, input_norm)
         self.distance = distance
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
