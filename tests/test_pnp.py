@@ -29,6 +29,7 @@ from vloc_runtime.positioning import (
     STATUS_OK,
     STATUS_TOO_FEW_POINTS,
     STATUS_UNKNOWN_MARKER,
+    STATUSES,
     MarkerObservation,
     MarkerPositioner,
     are_collinear,
@@ -387,3 +388,47 @@ def test_oracle_rows_on_the_synthetic_markers_test_split(markers_dataset: Path) 
     for axis in "xyz":
         assert refined[f"err_{axis}_cm"] < 3.0
     assert set(refined["by_tilt_deg"]) == {"45", "60", "90"}
+
+
+def _scripts():
+    import sys
+
+    scripts = str(Path(__file__).resolve().parents[1] / "scripts")
+    if scripts not in sys.path:
+        sys.path.insert(0, scripts)
+
+
+def test_plot_and_table_scripts_write_their_files(tmp_path: Path) -> None:
+    _scripts()
+    from plot_positioning import plot_positions
+    from positioning_table import markdown
+
+    truth = Trajectory.from_matrices(range(3), np.stack(POSES))
+    estimate = Trajectory(np.array([0.0, 2.0]), truth.positions[[0, 2]] + 0.01, truth.quaternions[[0, 2]])
+    out = plot_positions(truth, {"refined": estimate}, tmp_path / "fig.png")
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[0] > 400
+    row = {"err_x_cm": 1.0, "err_y_cm": 2.0, "err_z_cm": 3.0, "err_3d_cm": 4.0, "localised_share": 0.5,
+           "by_tilt_deg": {"45": {"err_x_cm": 1.0, "err_y_cm": 2.0, "err_z_cm": 3.0, "err_3d_cm": 4.0, "localised_share": 0.5}}}  # fmt: skip
+    text = markdown({"data": "d", "split": "test", "frames": 2, "rows": {"oracle corners": row}})
+    assert "| oracle corners | 1.00 | 2.00 | 3.00 | 4.00 | 50.0% |" in text and "| 45 |" in text
+
+
+@pytest.mark.slow
+def test_pnp_command_runs_an_exported_detector(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """Plumbing: an (untrained) Lightv8n exported through the project's exporter feeds vloc-runtime pnp."""
+    _scripts()
+    from bench_positioning import export_untrained
+
+    model = export_untrained("lightv8n", 320, tmp_path)
+    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    _write_scene(tmp_path / "set", POSES, camera)
+    root = tmp_path / "set"
+    code = cli.main(["pnp", "--model", str(model), "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
+                     "--images", str(root / "images" / "test"), "--truth", str(root / "poses" / "test.txt"),
+                     "--keypoints", "refined", "--out", str(tmp_path / "out")])  # fmt: skip
+    assert code == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == 3 and sum(report["status_counts"].values()) == 3
+    rows = list(csv.DictReader((tmp_path / "out" / "poses.csv").open()))
+    assert len(rows) == 3 and all(r["status"] in STATUSES for r in rows)
