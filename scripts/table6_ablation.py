@@ -89,7 +89,7 @@ def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) ->
         }  # fmt: skip
         records.append(record)
 
-        def cell(key: str, digits: int = 3, scale: float = 1.0) -> str:
+        def cell(key: str, digits: int = 3, scale: float = 1.0, record: dict = record) -> str:
             value = record[key]
             return f"{value / scale:.{digits}f}" if isinstance(value, int | float) else "-"
 

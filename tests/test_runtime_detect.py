@@ -9,7 +9,16 @@ import numpy as np
 import pytest
 import torch
 from detection_toy import make_toy_yolo_dataset
-from vloc_runtime.detection import Detector, LetterboxInfo, batched_nms, box_iou, letterbox, soft_nms, unletterbox_boxes
+from vloc_runtime.cli import main as runtime_main
+from vloc_runtime.detection import (
+    Detector,
+    LetterboxInfo,
+    batched_nms,
+    box_iou,
+    letterbox,
+    soft_nms,
+    unletterbox_boxes,
+)
 from vloc_runtime.model import load_onnx
 
 from vloc_train.cli.metrics import main as metrics_main
@@ -17,7 +26,6 @@ from vloc_train.data.detection_datamodule import DetectionDataModule
 from vloc_train.export.onnx_export import export_onnx, verify_onnx
 from vloc_train.lit.detect import DetectionModule
 from vloc_train.models import box_ops
-from vloc_runtime.cli import main as runtime_main
 
 torch.set_num_threads(2)
 CONF = 0.6

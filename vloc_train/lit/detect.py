@@ -33,7 +33,12 @@ from vloc_train.data.detection_datamodule import round_image_size
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.detection import DetectionLoss
 from vloc_train.losses.iou import wiou_momentum
-from vloc_train.metrics.detection import DetectionResult, ImageBoxes, evaluate_detections, save_detection_plots
+from vloc_train.metrics.detection import (
+    DetectionResult,
+    ImageBoxes,
+    evaluate_detections,
+    save_detection_plots,
+)
 from vloc_train.models.blocks import fuse_model
 from vloc_train.models.box_ops import postprocess_predictions
 from vloc_train.models.yolov8 import DecodedDetector, build_yolov8

@@ -17,8 +17,8 @@ import json
 from pathlib import Path
 
 import numpy as np
-
 from vloc_runtime.formats import FormatError
+
 from vloc_train.metrics.detection import ImageBoxes, evaluate_detections, save_detection_plots
 
 

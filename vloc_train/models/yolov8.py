@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from vloc_train.models.blocks import C2f, Concat, Conv, GhostConv, SPPF, Upsample, scale_channels, scale_depth
+from vloc_train.models.blocks import SPPF, C2f, Concat, Conv, GhostConv, Upsample, scale_channels, scale_depth
 
 HEADS = ("detect", "gdetect")
 STRUCTURES = ("full", "trim")
