@@ -238,3 +238,22 @@ def test_cli_generate_pairs_small_then_validate(tmp_path):
     assert total <= 400
     for split in ("train", "val", "test"):
         assert vloc_data(["validate", str(out / f"{split}.csv")]) == 0
+
+
+def test_concurrent_identical_requests_keep_one_complete_dataset(tiny, tmp_path, monkeypatch):
+    """Two processes (say two DDP ranks) generating the same set: the loser keeps the winner's folder."""
+    out = tmp_path / "p"
+    reference = _hashes(generate("pairs", tmp_path / "reference", seed=0))
+    real_writer = pairs.write_dataset
+
+    def slow_writer(staging, seed, size, progress):
+        real_writer(staging, seed, size, progress)
+        # While this process was rendering, another finished first.
+        if not out.exists():
+            monkeypatch.setattr(pairs, "write_dataset", real_writer)
+            generate("pairs", out, seed=0)
+
+    monkeypatch.setattr(pairs, "write_dataset", slow_writer)
+    assert generate("pairs", out, seed=0) == out.resolve()
+    assert _hashes(out) == reference
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]

@@ -11,6 +11,7 @@ from __future__ import annotations
 import importlib
 import os
 import shutil
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -62,10 +63,10 @@ def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "sm
             raise CommandError(f"{out}: folder is not empty and holds no {preset}/seed {seed}/{size} dataset; "
                                "choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.tmp-{os.getpid()}"
-    if staging.exists():
-        shutil.rmtree(staging)
-    staging.mkdir()
+    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(staging, 0o777 & ~umask)  # mkdtemp's 0700 would make the dataset private
     module = importlib.import_module(f"vloc_train.data.synth.presets.{preset}")
     writer: Callable[..., None] = module.write_dataset
     try:
@@ -73,13 +74,19 @@ def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "sm
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
-    if out.exists():
-        retired = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, retired)
-        os.replace(staging, out)
-        shutil.rmtree(retired, ignore_errors=True)
-    else:
-        os.replace(staging, out)
+    try:
+        if out.exists() and (overwrite or not any(out.iterdir())):
+            retired = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+            os.replace(out, retired)
+            os.replace(staging, out)
+            shutil.rmtree(retired, ignore_errors=True)
+        else:
+            os.replace(staging, out)
+    except OSError:
+        # Another process (e.g. another DDP rank) finished the same dataset first: keep theirs.
+        shutil.rmtree(staging, ignore_errors=True)
+        if _existing_stamp(out) != stamp:
+            raise
     return out
 
 
