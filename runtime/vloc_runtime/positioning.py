@@ -368,7 +368,7 @@ class MarkerPositioner:
         self,
         camera: CameraModel,
         markers: dict[int, Marker],
-        keypoints: str = "box-centre",
+        keypoints: str = "refined",
         ransac_min_markers: int = 5,
         ransac_threshold_px: float = 6.0,
         min_points: int = 4,

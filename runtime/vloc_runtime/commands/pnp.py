@@ -97,8 +97,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--keypoints",
         choices=KEYPOINT_MODES,
-        default="box-centre",
-        help="box-centre: marker centre = box centre (the paper); refined: fit each marker's square inside its box; "
+        default="refined",
+        help="refined (default): fit each marker's square inside its box; box-centre: marker centre = box centre (the paper); "
         "label-corners: corners from --oracle-labels (geometry only)",
     )
     parser.add_argument(
