@@ -20,7 +20,6 @@ from spine_run import TINY, inprocess
 from vloc_train.cli import eval as eval_cli
 from vloc_train.cli import export as export_cli
 from vloc_train.cli import train as train_cli
-
 from vloc_train.run.cost import gflops, parameter_count
 
 

@@ -50,6 +50,9 @@ def build_module(cfg: DictConfig) -> VlocModule:
     task = cfg.get("task")
     if task is not None and module.task != task.name:
         raise CommandError(f"model {cfg.model._target_} is task '{module.task}', but task={task.name} was chosen")
+    if task is not None and module.monitor and module.monitor != task.monitor:
+        # best.ckpt is chosen on task.monitor: it must be the metric the module itself optimises.
+        raise CommandError(f"model {cfg.model._target_} monitors {module.monitor}, but task.monitor is {task.monitor}; set task.monitor={module.monitor}")
     return module
 
 
