@@ -12,7 +12,7 @@ import torch
 from siamese_data import make_pairs_dataset
 from vloc_runtime.embedding import prepare_image
 from vloc_runtime.formats import FormatError
-from vloc_train.data.pairs_datamodule import PairAugmentation, PairDataModule, split_records
+from vloc_train.data.pairs_datamodule import PairDataModule, split_records
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +52,19 @@ def test_split_when_no_val_file_is_deterministic(pairs_dir: Path) -> None:
     assert len(other[0]) == 80 and set(other[0]).isdisjoint(other[1]) and sorted(other[0] + other[1]) == list(range(100))
 
 
-def test_augmentation_is_seeded() -> None:
-    image = np.random.default_rng(0).integers(0, 256, (60, 60, 3), dtype=np.uint8)
-    augmentation = PairAugmentation(crop_scale=(0.5, 0.8), blur_probability=1.0)
-    first = augmentation(image, np.random.default_rng(7))
-    again = augmentation(image, np.random.default_rng(7))
-    other = augmentation(image, np.random.default_rng(8))
-    np.testing.assert_array_equal(first, again)
-    assert first.shape[0] < 60 and first.shape[1] < 60  # cropped
-    assert first.shape != other.shape or not np.array_equal(first, other)
+def test_augmentation_is_seeded_and_sized(pairs_dir: Path) -> None:
+    def first_batch(seed: int) -> torch.Tensor:
+        datamodule = PairDataModule(str(pairs_dir), image_size=[24, 32], augment_seed=seed, blur_probability=1.0)
+        return datamodule.dataset("train")[0]["image_a"]
+
+    first, again, other = first_batch(5), first_batch(5), first_batch(6)
+    assert first.shape == (3, 24, 32)
+    torch.testing.assert_close(first, again)
+    assert not torch.equal(first, other)
+    datamodule = PairDataModule(str(pairs_dir), image_size=[24, 32], augment_seed=5)
+    record = datamodule.dataset("train").records[0]
+    plain = torch.from_numpy(prepare_image(cv2.imread(str(record.image_a)), (24, 32)))
+    assert not torch.equal(datamodule.dataset("train")[0]["image_a"], plain)  # augmented differs from plain
 
 
 def test_missing_pair_file(tmp_path: Path) -> None:

@@ -15,6 +15,10 @@ augment: true
 crop_scale: [0.7, 1.0]
 blur_probability: 0.5
 blur_sigma: [0.1, 1.5]
+# Colour jitter is not in the paper (0 = off); per-image input normalisation already removes most of it.
+color_jitter_probability: 0.0
+# null: reproducible from the run seed (seed_everything); an int fixes the augmentation stream.
+augment_seed: null
 val_fraction: 0.2
 split_seed: 0
 generate_if_missing: true

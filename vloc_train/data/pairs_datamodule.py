@@ -6,13 +6,13 @@ split of train.csv is used when it is absent), ``DIR/test.csv`` (optional), with
 
 Images go through :func:`vloc_runtime.embedding.prepare_image`, the very function the
 runtime uses, so training and deployment see identical tensors. Training pairs get the
-paper's augmentation: a random crop and a Gaussian blur (motion blur stand-in).
+paper's augmentation through :class:`vloc_train.data.augment.PairAugment`: a random
+resized crop and a Gaussian blur (motion-blur stand-in), optionally colour jitter.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -21,34 +21,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from vloc_runtime.formats import FormatError
 from vloc_runtime.embedding import prepare_image
+from vloc_runtime.formats import FormatError
+
+from vloc_train.data.augment import PairAugment
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class PairAugmentation:
-    """Random crop (area fraction, square-ish) then, with a probability, a Gaussian blur."""
-
-    crop_scale: tuple[float, float] = (0.7, 1.0)
-    crop_ratio: tuple[float, float] = (0.8, 1.25)
-    blur_probability: float = 0.5
-    blur_sigma: tuple[float, float] = (0.1, 1.5)
-
-    def __call__(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        height, width = image.shape[:2]
-        area = height * width * rng.uniform(*self.crop_scale)
-        ratio = np.exp(rng.uniform(np.log(self.crop_ratio[0]), np.log(self.crop_ratio[1])))
-        crop_w = int(round(min(width, np.sqrt(area * ratio))))
-        crop_h = int(round(min(height, np.sqrt(area / ratio))))
-        top = int(rng.integers(0, height - crop_h + 1))
-        left = int(rng.integers(0, width - crop_w + 1))
-        image = image[top : top + crop_h, left : left + crop_w]
-        if rng.random() < self.blur_probability:
-            sigma = float(rng.uniform(*self.blur_sigma))
-            image = cv2.GaussianBlur(image, (0, 0), sigmaX=sigma, sigmaY=sigma)
-        return image
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -68,7 +46,7 @@ class PairDataset(Dataset):
         self,
         records: list,
         input_size: tuple[int, int],
-        augmentation: PairAugmentation | None = None,
+        augmentation: PairAugment | None = None,
         cache: dict[Path, np.ndarray] | None = None,
     ):
         self.records = records
@@ -84,20 +62,17 @@ class PairDataset(Dataset):
             return self.cache[path]
         return read_image(path)
 
-    def _tensor(self, image: np.ndarray, rng: np.random.Generator | None) -> torch.Tensor:
-        if self.augmentation is not None and rng is not None:
-            image = self.augmentation(image, rng)
+    def _tensor(self, image: np.ndarray) -> torch.Tensor:
+        if self.augmentation is not None:
+            # PairAugment crops and resizes to the input size; prepare_image then only converts.
+            image = self.augmentation(image)
         return torch.from_numpy(prepare_image(image, self.input_size))
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         record = self.records[index]
-        # Seeded from torch's RNG, which Lightning seeds per worker: deterministic from the run seed.
-        rng = (
-            np.random.default_rng(int(torch.randint(0, 2**31 - 1, ()).item())) if self.augmentation else None
-        )
         return {
-            "image_a": self._tensor(self._load(record.image_a), rng),
-            "image_b": self._tensor(self._load(record.image_b), rng),
+            "image_a": self._tensor(self._load(record.image_a)),
+            "image_b": self._tensor(self._load(record.image_b)),
             "label": torch.tensor(float(record.label)),
             "index": torch.tensor(index),
         }
@@ -119,7 +94,8 @@ class PairDataModule(L.LightningDataModule):
         data_dir: the dataset folder holding the CSVs.
         image_size: network input [height, width].
         batch_size: pairs per batch (the paper: 11).
-        augment: random crop + Gaussian blur on training pairs.
+        augment: random resized crop + Gaussian blur on training pairs (the paper's);
+            ``color_jitter_probability`` > 0 adds colour jitter (not in the paper).
         val_fraction / split_seed: the 80/20 split used when ``val_csv`` is absent.
         generate_if_missing: render the synthetic ``preset`` into ``data_dir`` when train.csv is missing.
         cache_images: decode each image once and keep it in memory (small sets; speeds CPU training).
@@ -140,6 +116,8 @@ class PairDataModule(L.LightningDataModule):
         crop_scale: list[float] = (0.7, 1.0),
         blur_probability: float = 0.5,
         blur_sigma: list[float] = (0.1, 1.5),
+        color_jitter_probability: float = 0.0,
+        augment_seed: int | None = None,
         val_fraction: float = 0.2,
         split_seed: int = 0,
         generate_if_missing: bool = False,
@@ -159,9 +137,16 @@ class PairDataModule(L.LightningDataModule):
                 f"image_size must be one int or [height, width] of at least 16 px, got {image_size}"
             )
         self.input_size = (int(size[0]), int(size[1]))
+        # Without augment_seed the augmenter draws from torch.initial_seed(), which
+        # seed_everything(workers=True) makes reproducible and distinct per worker.
         self.augmentation = (
-            PairAugmentation(
-                tuple(crop_scale), blur_probability=blur_probability, blur_sigma=tuple(blur_sigma)
+            PairAugment(
+                size=self.input_size,
+                crop_scale=tuple(crop_scale),
+                blur_p=blur_probability,
+                blur_sigma=tuple(blur_sigma),
+                jitter_p=color_jitter_probability,
+                seed=augment_seed,
             )
             if augment
             else None

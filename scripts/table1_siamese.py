@@ -1,0 +1,131 @@
+#!/usr/bin/env python
+"""Gather the Siamese study (seed 000, Table I) into one Markdown table, the paper beside ours.
+
+Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder,
+run folders, or the files themselves). Rows are matched by experiment name
+(``siamese_resnet`` and ``siamese_resnet_cpu`` are both the Siamese ResNet row); when a row
+ran several times the newest run is used. Our figures are test-set figures at the
+threshold chosen on validation (the paper reports its validation split; pass
+``--stage val`` for those).
+
+    vloc-train -m experiment=siamese_yolov5,siamese_resnet,siamese_alexnet,siamese_googlenet
+    python scripts/table1_siamese.py multirun/2026-12-14/ --out table1.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+ROWS = [
+    ("siamese_alexnet", "Siamese AlexNet"),
+    ("siamese_googlenet", "Siamese GoogLeNet"),
+    ("siamese_resnet", "Siamese ResNet"),
+    ("siamese_yolov5", "Siamese YOLOv5"),
+]
+# Seed 000, Table I (accuracy, recall, specificity in %) and the text (ROC AUC, size).
+PAPER: dict[str, dict[str, float | None]] = {
+    "siamese_alexnet": {"accuracy": 93.0, "recall": 91.49, "specificity": 94.53, "auc_roc": None, "size_mb": None},
+    "siamese_googlenet": {"accuracy": 83.61, "recall": 88.83, "specificity": 78.67, "auc_roc": None, "size_mb": None},
+    "siamese_resnet": {"accuracy": 94.83, "recall": 96.42, "specificity": 92.27, "auc_roc": 0.9859, "size_mb": 98.0},
+    "siamese_yolov5": {"accuracy": 93.0, "recall": 94.88, "specificity": 90.53, "auc_roc": 0.9812, "size_mb": 18.0},
+}
+
+
+def find_metrics(paths: list[Path]) -> dict[str, dict]:
+    """Newest metrics.json per Table I row."""
+    found: dict[str, tuple[float, dict]] = {}
+    rows = dict(ROWS)
+    for path in paths:
+        if not path.exists():
+            raise SystemExit(f"table1_siamese: error: {path}: not found")
+        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
+        if not files:
+            print(f"warning: no metrics.json under {path}", file=sys.stderr)
+        for file in files:
+            try:
+                metrics = json.loads(file.read_text())
+            except json.JSONDecodeError as error:
+                raise SystemExit(f"table1_siamese: error: {file}: not valid JSON ({error})") from None
+            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
+            if name not in rows:
+                continue
+            stamp = file.stat().st_mtime
+            if name not in found or stamp > found[name][0]:
+                found[name] = (stamp, {**metrics, "_file": str(file)})
+    return {name: metrics for name, (_, metrics) in found.items()}
+
+
+def _number(value: object) -> float | None:
+    return float(value) if isinstance(value, int | float) and math.isfinite(float(value)) else None
+
+
+def _percent(value: object) -> str:
+    number = _number(value)
+    return "-" if number is None else f"{100 * number:.2f}%"
+
+
+def _fixed(value: object, digits: int) -> str:
+    number = _number(value)
+    return "-" if number is None else f"{number:.{digits}f}"
+
+
+def build_table(runs: dict[str, dict], stage: str = "test") -> str:
+    header = (
+        "| Network | Accuracy paper / ours | Recall paper / ours | Specificity paper / ours | ROC AUC paper / ours "
+        "| PR AUC | Recall@100%P | threshold | params | fp32 MB paper / ours | epochs | experiment |"
+    )
+    lines = [header, "|" + "---|" * 12]
+    for key, label in ROWS:
+        paper = PAPER[key]
+        run = runs.get(key, {})
+
+        def ours(metric: str) -> object:
+            return run.get(f"{stage}/{metric}")
+
+        params = _number(run.get("params"))
+        cells = [
+            label,
+            f"{_fixed(paper['accuracy'], 2)}% / {_percent(ours('accuracy'))}",
+            f"{_fixed(paper['recall'], 2)}% / {_percent(ours('recall'))}",
+            f"{_fixed(paper['specificity'], 2)}% / {_percent(ours('specificity'))}",
+            f"{_fixed(paper['auc_roc'], 4)} / {_fixed(ours('auc_roc'), 4)}",
+            _fixed(ours("auc_pr"), 4),
+            _percent(ours("recall_at_100p")),
+            _fixed(ours("threshold"), 4),
+            "-" if params is None else f"{params / 1e6:.2f} M",
+            f"{_fixed(paper['size_mb'], 0)} / {'-' if params is None else f'{4 * params / 2**20:.1f}'}",
+            str(run.get("epochs", "-")),
+            str(run.get("experiment", "not run")),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    note = (
+        f"\nOurs: the {stage} split, at the distance threshold chosen on validation (best accuracy). "
+        "Paper: seed 000 Table I (Bonn subset + simulated images, 1800 validation pairs) and its text "
+        "(ROC AUC, model sizes). fp32 MB = 4 bytes x parameters / 2^20."
+    )
+    return "\n".join(lines) + "\n" + note + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("paths", nargs="+", type=Path, help="multirun folders, run folders or metrics.json files")
+    parser.add_argument("--stage", choices=("val", "test"), default="test", help="which split's metrics to show (default test)")
+    parser.add_argument("--out", type=Path, default=None, help="write the Markdown here as well as to stdout")
+    args = parser.parse_args(argv)
+    runs = find_metrics(args.paths)
+    if not runs:
+        print("table1_siamese: error: no Siamese Table I runs (siamese_yolov5/resnet/alexnet/googlenet) found", file=sys.stderr)
+        return 2
+    table = build_table(runs, args.stage)
+    print(table)
+    if args.out:
+        args.out.write_text(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
