@@ -432,3 +432,21 @@ def test_pnp_command_runs_an_exported_detector(tmp_path: Path, capsys: pytest.Ca
     assert report["frames"] == 3 and sum(report["status_counts"].values()) == 3
     rows = list(csv.DictReader((tmp_path / "out" / "poses.csv").open()))
     assert len(rows) == 3 and all(r["status"] in STATUSES for r in rows)
+
+
+def test_positioning_runs_where_torch_cannot_be_imported(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    _write_scene(tmp_path / "set", POSES[:1], camera)
+    root = tmp_path / "set"
+    program = (
+        "import sys; sys.modules['torch'] = None; sys.modules['vloc_train'] = None\n"
+        "from vloc_runtime import cli\n"
+        f"sys.exit(cli.main(['pnp', '--oracle-labels', {str(root / 'labels' / 'test')!r}, '--camera', {str(root / 'camera.yaml')!r},"
+        f" '--markers', {str(root / 'markers.csv')!r}, '--images', {str(root / 'images' / 'test')!r}, '--out', {str(tmp_path / 'o')!r}]))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["status_counts"] == {"ok": 1}
