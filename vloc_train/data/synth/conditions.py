@@ -88,16 +88,26 @@ def apply_condition(image_bgr: np.ndarray, condition: Condition) -> np.ndarray:
     if condition.gaussian_blur_sigma > 0:
         out = cv2.GaussianBlur(out, (0, 0), condition.gaussian_blur_sigma, borderType=cv2.BORDER_REFLECT_101)
     if condition.noise_sigma > 0:
-        # Seeded per image; integer noise keeps this cheap (it runs on every image).
-        noise = np.random.default_rng(condition.noise_seed).standard_normal(out.shape, dtype=np.float32)
-        noisy = out.astype(np.int16)
-        noisy += np.round(noise * condition.noise_sigma).astype(np.int16)
-        out = np.clip(noisy, 0, 255).astype(np.uint8)
+        out = add_sensor_noise(out, condition.noise_sigma, condition.noise_seed)
     if condition.jpeg_quality > 0:
         ok, encoded = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(condition.jpeg_quality)])
         if ok:
             out = cv2.imdecode(encoded, cv2.IMREAD_COLOR)
     return out
+
+
+def add_sensor_noise(image: np.ndarray, sigma: float, seed: int) -> np.ndarray:
+    """Gaussian noise of ``sigma`` grey levels, seeded per image, saturated to uint8.
+
+    OpenCV's generator (reseeded for every image, so the result is a function of ``seed``) is
+    several times faster than numpy's here, and this runs on every image.
+    """
+    flat = image.reshape(image.shape[0], -1)  # one channel, so the scalar sigma applies everywhere
+    noise = np.empty(flat.shape, np.float32)
+    cv2.setRNGSeed(int(seed) & 0x7FFFFFFF)
+    cv2.randn(noise, 0.0, float(sigma))
+    noisy = cv2.add(flat.astype(np.float32), noise)
+    return np.clip(noisy, 0.0, 255.0, out=noisy).round().astype(np.uint8).reshape(image.shape)
 
 
 def motion_kernel(length_px: float, angle_deg: float) -> np.ndarray:

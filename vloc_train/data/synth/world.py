@@ -580,17 +580,23 @@ class World:
 
     def _dynamic_objects(self, visit: int) -> list[WorldObject]:
         rng = np.random.default_rng(np.random.SeedSequence([int(self.config.seed), 4242, int(visit)]))
+        count = len(self.agents)
+        present = rng.random(count) < 0.75
+        roam = np.array([agent.roam_m for agent in self.agents])
+        offsets = rng.normal(0.0, 1.0, size=(count, 2)) * roam[:, None]
+        yaws = rng.uniform(0.0, 360.0, size=count)
+        homes = np.array([(agent.x, agent.y) for agent in self.agents]).reshape(-1, 2)
+        positions = np.clip(homes + offsets, 0.5, self.extent_m - 0.5)
+        col, row = self.to_px(positions[:, 0], positions[:, 1])
+        last = self.size_px - 1
+        ground = self.class_map[np.clip(np.round(row), 0, last).astype(int), np.clip(np.round(col), 0, last).astype(int)]
+        walkable = np.isin(ground, (C.PAVEMENT, C.GRASS, C.ROAD))
         objects: list[WorldObject] = []
-        for agent in self.agents:
-            present = rng.random() < 0.75
-            dx, dy = rng.normal(0.0, agent.roam_m, size=2)
-            yaw = float(rng.uniform(0, 360))
-            x = float(np.clip(agent.x + dx, 0.5, self.extent_m - 0.5))
-            y = float(np.clip(agent.y + dy, 0.5, self.extent_m - 0.5))
-            if not present or self.class_at(x, y) not in (C.PAVEMENT, C.GRASS, C.ROAD):
-                continue
-            objects.append(WorldObject(agent.class_id, round(x, 4), round(y, 4), round(yaw, 3), agent.length_m,
-                                       agent.width_m, "ellipse", agent.colour, agent.index))
+        for index in np.nonzero(present & walkable)[0]:
+            agent = self.agents[index]
+            objects.append(WorldObject(agent.class_id, round(float(positions[index, 0]), 4),
+                                       round(float(positions[index, 1]), 4), round(float(yaws[index]), 3),
+                                       agent.length_m, agent.width_m, "ellipse", agent.colour, agent.index))
         return objects
 
 
