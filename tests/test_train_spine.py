@@ -109,3 +109,17 @@ def test_export_verifies_against_pytorch_and_the_runtime_reads_it(run_dir: Path,
     with torch.no_grad():
         expected = net.eval()(images).numpy()
     assert np.max(np.abs(model.run(images.numpy())[0] - expected)) <= 1e-5
+
+
+@pytest.mark.slow
+def test_ddp_cpu_runs_two_processes(tmp_path: Path) -> None:
+    from spine_run import cli
+
+    run = tmp_path / "ddp"
+    result = cli("vloc-train", *TINY, "experiment_name=ddp", "trainer=ddp_cpu", "trainer.max_epochs=2", f"hydra.run.dir={run}", cwd=tmp_path, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    metrics = json.loads((run / "metrics.json").read_text())
+    # Each of the 2 processes sees half of the 96 samples: 6 batches of 8 per epoch.
+    assert metrics["global_step"] == 2 * 6
+    assert (run / "train_ddp_process_1.log").exists()  # the second rank was launched
+    assert (run / "checkpoints" / "best.ckpt").is_file() and "test/auc_roc" in metrics

@@ -9,4 +9,5 @@ strategy:
   _target_: lightning.pytorch.strategies.DDPStrategy
   process_group_backend: gloo
   find_unused_parameters: false
-sync_batchnorm: true
+# SyncBatchNorm needs CUDA; on CPU each process keeps its own BatchNorm statistics.
+sync_batchnorm: false
