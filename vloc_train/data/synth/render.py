@@ -135,12 +135,31 @@ def _sample_orthophoto(world: World, camera: CameraModel, pose: np.ndarray, map_
     if highest - lowest == 0 or float(valid.max() - valid.min()) < 0.25:
         return _remap_level(world, int(round(float(np.median(valid)))), map_x, map_y)
     # Trilinear filtering as a chain of two-image blends: after step k every pixel whose level
-    # is below k holds its final mix, and the others hold level k.
-    result = _remap_level(world, lowest, map_x, map_y)
-    for index in range(lowest + 1, highest + 1):
-        weight = np.clip(level - (index - 1), 0.0, 1.0)
-        result = cv2.blendLinear(result, _remap_level(world, index, map_x, map_y), 1.0 - weight, weight)
+    # is below k holds its final mix, and the others hold level k. Step k only matters where
+    # the level lies in (k - 1, k + 1), so each level is sampled over that window alone.
+    result = np.zeros(map_x.shape + (3,), np.uint8)
+    for index in range(lowest, highest + 1):
+        window = _window(level, index - 1.0 if index > lowest else -1.0, index + 1.0)
+        if window is None:
+            continue
+        rows, cols = window
+        sampled = _remap_level(world, index, map_x[rows, cols], map_y[rows, cols])
+        if index == lowest:
+            result[rows, cols] = sampled
+            continue
+        weight = np.clip(level[rows, cols] - (index - 1), 0.0, 1.0)
+        result[rows, cols] = cv2.blendLinear(result[rows, cols], sampled, 1.0 - weight, weight)
     return result
+
+
+def _window(level: np.ndarray, above: float, below: float) -> tuple[slice, slice] | None:
+    """Bounding rows/columns of the pixels whose level lies strictly between ``above`` and ``below``."""
+    inside = (level > above) & (level < below)
+    rows = np.flatnonzero(inside.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(inside[rows[0]:rows[-1] + 1].any(axis=0))
+    return slice(int(rows[0]), int(rows[-1]) + 1), slice(int(cols[0]), int(cols[-1]) + 1)
 
 
 def _pyramid_levels(world: World, camera: CameraModel, pose: np.ndarray, depth: np.ndarray, hit: np.ndarray) -> np.ndarray:
@@ -181,6 +200,7 @@ _NORM_CACHE: dict = {}
 
 
 def _remap_level(world: World, index: int, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    map_x, map_y = np.ascontiguousarray(map_x), np.ascontiguousarray(map_y)
     if index == 0:
         return cv2.remap(world.pyramid[0], map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101)
     scale = 2.0 ** index
