@@ -4,7 +4,7 @@ Times the whole per-image path a preset runs (render, appearance condition, mark
 PNG encoding and writing of image and mask on the background writer thread) over a mix of marker-field and survey poses, after the
 world is built (timed separately). Single process; OpenCV limited to ``--threads``.
 
-    python scripts/bench_generate.py --images 60 --out bench_generate.json
+    python scripts/bench_generate.py --images 60 --out outputs/bench_generate.json
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--threads", type=int, default=2, help="OpenCV threads (default 2: the target machine)")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="bench_generate.json", help="JSON file to write")
+    parser.add_argument("--out", default="outputs/bench_generate.json", help="JSON file to write (default outputs/bench_generate.json)")
     args = parser.parse_args(argv)
     if args.images < 1:
         parser.error("--images must be at least 1")
