@@ -13,6 +13,8 @@ Rows (every one on the same images, camera.yaml and markers.csv):
   paper's keypoint); isolates the geometry from the detector.
 - ``oracle boxes / refined``: ground-truth boxes, corners fitted inside each box.
 - ``oracle corners``: the labelled corners themselves (the floor set by PnP and labels).
+- ``jittered boxes N%``: ground-truth boxes with each edge moved by Gaussian noise of N %
+  of the box size (``--box-jitter``), a stand-in for a detector's box imprecision.
 - for each ``--detector NAME=FILE``: its boxes with box-centre and with refined keypoints.
 
 Per row: mean absolute error per axis (cm, as seed 002 Tables 8-9), mean 3D error and the
@@ -43,6 +45,7 @@ from vloc_runtime.formats import (
     write_tum,
 )
 from vloc_runtime.positioning import (
+    MarkerObservation,
     MarkerPositioner,
     PoseEstimate,
     observations_from_detections,
@@ -78,7 +81,15 @@ def _trajectory(estimates: list[PoseEstimate]) -> Trajectory:
     )
 
 
-def run_rows(data: Path, split: str, detectors: dict[str, Path], limit: int | None = None) -> dict:
+def run_rows(
+    data: Path,
+    split: str,
+    detectors: dict[str, Path],
+    limit: int | None = None,
+    box_jitter: tuple[float, ...] = (),
+) -> dict:
+    """Every row over the same frames. ``box_jitter``: extra rows with ground-truth boxes whose
+    edges are moved by Gaussian noise of that fraction of the box size (a detector's imprecision)."""
     camera = read_camera_yaml(data / "camera.yaml")
     markers = read_markers_csv(data / "markers.csv")
     images = sorted((data / "images" / split).glob("*.png"))[:limit]
@@ -99,6 +110,12 @@ def run_rows(data: Path, split: str, detectors: dict[str, Path], limit: int | No
         "oracle corners": [],
     }
     sources: dict[str, dict] = {name: {"source": "ground-truth labels"} for name in rows}
+    jitter_rng = np.random.default_rng(0)
+    for sigma in box_jitter:
+        for mode in ("box-centre", "refined"):
+            name = f"jittered boxes {100 * sigma:g}% / {mode}"
+            rows[name] = []
+            sources[name] = {"source": f"ground-truth boxes, edges moved by N(0, {sigma:g} x size)"}
     pipelines = {}
     if detectors:
         from vloc_runtime.detection import Detector
@@ -122,6 +139,18 @@ def run_rows(data: Path, split: str, detectors: dict[str, Path], limit: int | No
         rows["oracle boxes / refined"].append(positioners["refined"].estimate(labels, image))
         with_corners = [o for o in labels if o.keypoints is not None]
         rows["oracle corners"].append(positioners["label-corners"].estimate(with_corners, image))
+        for sigma in box_jitter:
+            jittered = []
+            for observation in labels:
+                box = np.asarray(observation.box_xyxy, dtype=float)
+                size = np.tile(box[2:] - box[:2], 2)
+                jittered.append(
+                    MarkerObservation(observation.marker_id, box + jitter_rng.normal(0, sigma, 4) * size)
+                )
+            for mode in ("box-centre", "refined"):
+                rows[f"jittered boxes {100 * sigma:g}% / {mode}"].append(
+                    positioners[mode].estimate(jittered, image)
+                )
         for name, detector in pipelines.items():
             found = detector(image)
             observations = observations_from_detections(found.boxes_xyxy, found.scores, found.class_ids)
@@ -199,6 +228,13 @@ def main(argv: list[str] | None = None) -> int:
         "--detector", action="append", default=[], metavar="NAME=FILE.onnx", help="detector row, repeatable"
     )
     parser.add_argument("--out", type=Path, default=Path("outputs/positioning_table"))
+    parser.add_argument(
+        "--box-jitter",
+        type=float,
+        nargs="*",
+        default=[0.05, 0.1],
+        help="extra rows: ground-truth boxes with edge noise of these fractions of the size (default 0.05 0.1)",
+    )
     parser.add_argument("--limit", type=int, help="only the first N images (quick checks)")
     parser.add_argument(
         "--generate", action="store_true", help="generate the markers dataset first if --data is missing"
@@ -222,7 +258,7 @@ def main(argv: list[str] | None = None) -> int:
         if not separator:
             parser.error(f"--detector {item!r}: expected NAME=FILE.onnx")
         detectors[name] = Path(path)
-    result = run_rows(args.data, args.split, detectors, args.limit)
+    result = run_rows(args.data, args.split, detectors, args.limit, tuple(args.box_jitter))
     estimates, truth = result.pop("_estimates"), result.pop("_truth")
     args.out.mkdir(parents=True, exist_ok=True)
     trajectories = {}

@@ -150,6 +150,7 @@ def refine_marker_quad(
     margin: float = 0.15,
     camera: CameraModel | None = None,
     sub_pixel: str = "edges",
+    max_margin: float = 0.4,
 ) -> np.ndarray | None:
     """The 4 image corners of the dark marker square inside ``box_xyxy`` (clockwise on screen), or None.
 
@@ -167,7 +168,7 @@ def refine_marker_quad(
         return None
     roi = grey[top:bottom, left:right]
     _, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
-    # Fill the pattern inside the dark border so the outer outline is one solid blob.
+    # The outer outline of the dark border; the white data cells inside are holes, ignored.
     contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return None
@@ -203,7 +204,10 @@ def refine_marker_quad(
         (quad[:, 0] >= 0) & (quad[:, 1] >= 0) & (quad[:, 0] <= roi_width - 1) & (quad[:, 1] <= roi_height - 1)
     )
     if not np.all(inside):
-        return None  # the fitted square leaves its own box: not the marker's outline
+        # The fitted square leaves its crop: the box cut the marker, or this is not its outline.
+        if margin < max_margin:
+            return refine_marker_quad(grey, box_xyxy, max_margin, camera, sub_pixel, max_margin)
+        return None
     if sub_pixel == "edges":
         edged = _refine_edges(roi.astype(np.float32), quad, camera if distorted else None, offset)
         if edged is not None:
@@ -221,6 +225,16 @@ def refine_marker_quad(
         # cornerSubPix can wander off on a blurred corner; keep the line-fit corner then.
         moved = np.linalg.norm(refined - quad, axis=1)
         quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
+    # A box that cuts into the marker (detectors are a few pixels off) puts the fitted
+    # corners on the crop's edge; look again with a wider crop.
+    near_edge = (
+        ((quad[:, 0] < 1.5) & (left > 0)) | ((quad[:, 1] < 1.5) & (top > 0))
+        | ((quad[:, 0] > roi.shape[1] - 2.5) & (right < width)) | ((quad[:, 1] > roi.shape[0] - 2.5) & (bottom < height))
+    )  # fmt: skip
+    if near_edge.any() and margin < max_margin:
+        wider = refine_marker_quad(grey, box_xyxy, max_margin, camera, sub_pixel, max_margin)
+        if wider is not None:
+            return wider
     return quad + np.array([left, top], dtype=np.float64)
 
 
