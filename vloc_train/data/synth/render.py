@@ -61,19 +61,34 @@ def project_points(camera: CameraModel, pose: np.ndarray, points_world: np.ndarr
 
 
 def ground_intersection(camera: CameraModel, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per pixel: ground x, y (metres), depth along the optical axis, and whether the ray hits z = 0."""
-    rays = pixel_rays(camera)
-    rotation = pose[:3, :3]
+    """Per pixel: ground x, y (metres), depth along the optical axis, and whether the ray hits z = 0.
+
+    Single precision (relative error ~1e-7, micrometres at these ranges) halves the cost of
+    the largest arrays of a render; the geometry tests bound the result at 0.01 px.
+    """
+    rays = _rays32(camera)
+    rotation = pose[:3, :3].astype(np.float32)
     centre = pose[:3, 3]
     if centre[2] <= 0:
         raise ValueError(f"camera at height {centre[2]:.3f} m: it must be above the ground (z > 0)")
     direction_z = rays @ rotation[2]
     hit = direction_z < -1e-9
     # Rays are (x, y, 1) in the camera frame, so the ray parameter is the optical-axis depth.
-    depth = np.where(hit, -centre[2] / np.where(hit, direction_z, -1.0), 0.0)
-    ground_x = centre[0] + depth * (rays @ rotation[0])
-    ground_y = centre[1] + depth * (rays @ rotation[1])
+    depth = np.float32(-centre[2]) / np.where(hit, direction_z, np.float32(-np.inf))
+    ground_x = (rays @ rotation[0]) * depth + np.float32(centre[0])
+    ground_y = (rays @ rotation[1]) * depth + np.float32(centre[1])
     return ground_x, ground_y, depth, hit
+
+
+def _rays32(camera: CameraModel) -> np.ndarray:
+    rays = pixel_rays(camera)
+    if _RAYS32_CACHE.get("key") is not rays:
+        _RAYS32_CACHE["key"] = rays
+        _RAYS32_CACHE["value"] = rays.astype(np.float32)
+    return _RAYS32_CACHE["value"]
+
+
+_RAYS32_CACHE: dict = {}
 
 
 def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
@@ -99,7 +114,7 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
     if sky.any():
         classes[sky] = C.SKY
         image[sky] = _sky_colour(camera, pose)[sky]
-    return Render(image, classes, depth.astype(np.float32), ground_x, ground_y, hit, pose.copy(), list(dynamic))
+    return Render(image, classes, depth.astype(np.float32, copy=False), ground_x, ground_y, hit, pose.copy(), list(dynamic))
 
 
 def possibly_in_view(camera: CameraModel, pose: np.ndarray, centres_xy: list[tuple[float, float]],
