@@ -17,7 +17,7 @@ defaults:
   - debug: null
 
 # The run's name in outputs/<task>/<experiment>/...; the experiment file's name by default.
-experiment_name: ${oc.select:hydra:runtime.choices.experiment,default}
+experiment_name: ${vloc_choice:experiment,default}
 seed: 0
 train: true
 # Test on the best checkpoint after fitting (val metrics are recomputed on it too).

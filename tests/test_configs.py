@@ -177,3 +177,12 @@ def test_group_option_instantiates(group: str, option: str, tmp_path: Path) -> N
             _instantiate_targets(cfg[group])
         return
     _instantiate_run(cfg)
+
+
+def test_run_directory_is_named_after_task_and_experiment(tmp_path: Path) -> None:
+    unnamed = [o for g, o in OPTIONS if g == "experiment" and "experiment_name" not in (CONFIG_DIR / g / f"{o}.yaml").read_text()]
+    assert unnamed, "every experiment sets experiment_name; nothing to check the default against"
+    cfg = _compose("train", [f"experiment={unnamed[0]}"], tmp_path)
+    assert cfg.experiment_name == unnamed[0]
+    assert cfg.hydra.run.dir.startswith(f"{REPO}/outputs/{cfg.task.name}/{unnamed[0]}/")
+    assert _compose("train", [], tmp_path).experiment_name == "default"

@@ -19,6 +19,18 @@ log = logging.getLogger(__name__)
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
+def _chosen_option(group: str, default: str) -> str:
+    """``${vloc_choice:experiment,default}``: the option chosen for a config group (Hydra's runtime.choices)."""
+    from hydra.core.hydra_config import HydraConfig
+
+    chosen = HydraConfig.get().runtime.choices.get(group) if HydraConfig.initialized() else None
+    return str(chosen) if chosen not in (None, "None", "null") else default
+
+
+if not OmegaConf.has_resolver("vloc_choice"):
+    OmegaConf.register_new_resolver("vloc_choice", _chosen_option)
+
+
 def log_lightning_to_file() -> None:
     """Lightning's own logger does not propagate to the root logger: give it Hydra's train.log handler too."""
     lightning_logger = logging.getLogger("lightning.pytorch")
