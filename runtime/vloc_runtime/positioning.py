@@ -9,20 +9,25 @@ Keypoint sources (``keypoints=``):
 - ``box-centre``: one point per marker, the box centre matched to the marker centre, as
   the paper does. Needs 4 markers, and is biased under oblique views: the box centre is
   not the image of the marker centre.
-- ``refined``: inside each box the marker's dark square is fitted with a quadrilateral
-  (Otsu threshold, largest contour, polygon fit, a line fitted to each side, corners as
-  line intersections, then ``cornerSubPix``). Its 4 corners and the diagonal intersection
-  (the exact projective image of the centre) give 5 points per marker. A square has no
-  visible orientation here, so each marker's corner labelling (one of 4 cyclic shifts)
-  is chosen from a first pose from the marker centres (4+ markers) or by trying every
-  combination (2-3 markers).
+- ``refined`` (default): inside each box (+15 % margin, +40 % when the box cuts the marker)
+  the marker's dark square is found (Otsu threshold, largest outer contour, 4-vertex
+  polygon of its hull), then each side is moved onto the image edge: grey-level profiles
+  across it give the mid-level crossing to a fraction of a pixel, a line is fitted to them
+  in undistorted pixels, and the corners are the line intersections mapped back through
+  the distortion. Its 4 corners and the diagonal intersection (the exact projective image
+  of the centre) give 5 points per marker. The runtime does not decode the pattern, so
+  each marker's corner labelling (one of 4 cyclic shifts) comes from the geometry: a
+  first pose from the marker centres (4+ markers) or, with 2-3 markers, each of the 4
+  labellings of the largest marker, whose own pose predicts the others'.
 - ``label-corners``: the 4 corners + centre given with the observation (ground-truth
   labels or a keypoint head), in the documented order; isolates geometry.
 
-Flag choice: coplanar world points -> IPPE (both of its solutions are kept, and the one
+Flag choice: coplanar world points -> IPPE (both of its solutions are ranked, and the one
 with the camera above the ground and in front of the markers wins); otherwise SQPNP; then
 Levenberg-Marquardt refinement (``solvePnPRefineLM``). With 5 or more markers RANSAC
-(AP3P minimal samples) first rejects outlier markers (a wrong class id puts a marker at the wrong place).
+(AP3P minimal samples) first rejects outlier markers (a wrong class id puts a marker at
+the wrong place); from 3 markers on, a leave-one-out check drops a marker that disagrees
+with all the others (an occluder fused with its border).
 
 Degenerate frames get a status and no pose; the caller goes on with the next frame.
 """
