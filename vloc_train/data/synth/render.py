@@ -107,9 +107,11 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
                   [m for m, near in zip(world.markers, near_markers) if near])
     near_objects = possibly_in_view(camera, pose, [(o.x, o.y) for o in dynamic],
                                     [0.5 * math.hypot(o.length_m, o.width_m) for o in dynamic])
-    for obj, near in zip(dynamic, near_objects):
-        if near:
-            _draw_dynamic(camera, pose, image, classes, ground_x, ground_y, hit, obj)
+    candidates = [obj for obj, near in zip(dynamic, near_objects) if near]
+    boxes = _boxes_of(camera, pose, [obj.footprint(16) for obj in candidates])
+    for obj, box in zip(candidates, boxes):
+        if box is not None:
+            _draw_dynamic(image, classes, ground_x, ground_y, hit, obj, box)
     sky = ~hit
     if sky.any():
         classes[sky] = C.SKY
@@ -245,6 +247,36 @@ def _bbox_of(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, pa
     return int(u0), int(v0), int(u1), int(v1)
 
 
+def _boxes_of(camera: CameraModel, pose: np.ndarray, outlines: list[np.ndarray], pad: int = 2
+              ) -> list[tuple[int, int, int, int] | None]:
+    """:func:`_bbox_of` for many outlines with one projection call."""
+    if not outlines:
+        return []
+    sizes = [len(outline) for outline in outlines]
+    points = np.vstack(outlines)
+    valid = within_model(camera, pose, points)
+    pixels = np.zeros((len(points), 2))
+    if valid.any():
+        pixels[valid], _ = project_points(camera, pose, points[valid])
+    boxes: list[tuple[int, int, int, int] | None] = []
+    start = 0
+    for size in sizes:
+        part_valid, part = valid[start:start + size], pixels[start:start + size]
+        start += size
+        if not part_valid.any():
+            boxes.append(None)
+            continue
+        if not part_valid.all():
+            boxes.append((0, 0, camera.image_width, camera.image_height))
+            continue
+        u0, v0 = np.floor(part.min(axis=0)).astype(int) - pad
+        u1, v1 = np.ceil(part.max(axis=0)).astype(int) + pad + 1
+        u0, v0 = max(u0, 0), max(v0, 0)
+        u1, v1 = min(u1, camera.image_width), min(v1, camera.image_height)
+        boxes.append((int(u0), int(v0), int(u1), int(v1)) if u1 > u0 and v1 > v0 else None)
+    return boxes
+
+
 def _draw_markers(world: World, camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
                   ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray, markers: list) -> None:
     for marker in markers:
@@ -298,11 +330,8 @@ def _marker_local(marker, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.
     return dx * math.cos(yaw) + dy * math.sin(yaw), -dx * math.sin(yaw) + dy * math.cos(yaw)
 
 
-def _draw_dynamic(camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
-                  ground_x: np.ndarray, ground_y: np.ndarray, hit: np.ndarray, obj: WorldObject) -> None:
-    box = _bbox_of(camera, pose, obj.footprint(16))
-    if box is None:
-        return
+def _draw_dynamic(image: np.ndarray, classes: np.ndarray, ground_x: np.ndarray, ground_y: np.ndarray,
+                  hit: np.ndarray, obj: WorldObject, box: tuple[int, int, int, int]) -> None:
     u0, v0, u1, v1 = box
     gx, gy = ground_x[v0:v1, u0:u1], ground_y[v0:v1, u0:u1]
     inside = hit[v0:v1, u0:u1] & obj.contains(gx, gy)
