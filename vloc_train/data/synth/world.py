@@ -15,7 +15,7 @@ function of the seed.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import cv2
@@ -156,6 +156,8 @@ class World:
         self.static_objects: list[WorldObject] = []
         self.markers: list[Marker] = []
         self.agents: list[Agent] = []
+        self._parking_rows: list[tuple[float, float, float]] = []  # (x, y, width) of each bay
+        self._buildings: list[tuple[float, float, float, float, float, bool]] = []  # box, roof look, ridge axis
         self._layout()
         self.orthophoto = self._paint()
         self.pyramid = self._build_pyramid()
@@ -209,7 +211,6 @@ class World:
         inner = edges[1:-1] + rng.uniform(-jitter, jitter, size=count - 1)
         ys = np.concatenate([[0.0], inner, [self.extent_m]])
         half_road = cfg.road_width_m / 2.0
-        uses: list[str] = []
         cells = [(i, j) for j in range(count) for i in range(count)]
         centre_cell = min(cells, key=lambda ij: abs(ij[0] - (count - 1) / 2) + abs(ij[1] - (count - 1) / 2) + 0.01 * ij[0])
         others = [cell for cell in cells if cell != centre_cell]
@@ -225,7 +226,6 @@ class World:
             margin_y1 = half_road + cfg.sidewalk_m if j < count - 1 else 0.5
             self.blocks.append(Block(xs[i] + margin_x0, ys[j] + margin_y0, xs[i + 1] - margin_x1,
                                      ys[j + 1] - margin_y1, assignment[(i, j)]))
-            uses.append(assignment[(i, j)])
         # Sidewalks, then roads over them.
         for x in xs[1:-1]:
             self._fill_rect(x - half_road - cfg.sidewalk_m, 0, x + half_road + cfg.sidewalk_m, self.extent_m, C.PAVEMENT)
@@ -270,7 +270,6 @@ class World:
 
     def _layout_parking(self, block: Block, rng: np.random.Generator) -> None:
         self._fill_rect(block.x0, block.y0, block.x1, block.y1, C.PAVEMENT)
-        self._parking_rows: list[tuple[float, float, float]] = getattr(self, "_parking_rows", [])
         slot_w, slot_l = 2.5, 5.0
         y = block.y0 + 1.0
         while y + slot_l <= block.y1 - 1.0:
@@ -281,6 +280,7 @@ class World:
                     self._add_car(x + slot_w / 2 + rng.uniform(-0.15, 0.15), y + slot_l / 2 + rng.uniform(-0.2, 0.2),
                                   90.0 + rng.uniform(-4, 4) + (180 if rng.random() < 0.5 else 0), rng)
                 x += slot_w
+            # Bays come in back-to-back pairs of rows with a 6 m driving aisle after each pair.
             y += slot_l + (6.0 if ((y - block.y0) // (slot_l + 6.0)) % 2 == 0 else 0.0)
 
     def _layout_park(self, block: Block, rng: np.random.Generator) -> None:
@@ -320,7 +320,6 @@ class World:
                 x0, x1 = block.x0 + rng.uniform(1.5, 4.0), block.x1 - rng.uniform(1.5, 4.0)
             self._fill_rect(x0 - 1.0, y0 - 1.0, x1 + 1.0, y1 + 1.0, C.PAVEMENT)
             self._fill_rect(x0, y0, x1, y1, C.BUILDING)
-            self._buildings = getattr(self, "_buildings", [])
             self._buildings.append((x0, y0, x1, y1, float(rng.uniform(0, 1)), bool(rng.random() < 0.5)))
         # Yards: trees on the grass left over.
         for _ in range(int(width * height / 90)):
@@ -404,11 +403,11 @@ class World:
         for y in self._roads_y:
             for x in np.arange(0.0, self.extent_m, 2 * dash):
                 self._line(image, (x, y), (x + dash, y), white, mark_thickness, only=C.ROAD)
-        for (x, y, slot_w) in getattr(self, "_parking_rows", []):
+        for (x, y, slot_w) in self._parking_rows:
             self._line(image, (x, y), (x, y + 5.0), white, mark_thickness, only=C.PAVEMENT)
             self._line(image, (x + slot_w, y), (x + slot_w, y + 5.0), white, mark_thickness, only=C.PAVEMENT)
         # Roofs: tiles or gravel with vents and a ridge, one look per building.
-        for (x0, y0, x1, y1, tone, along_x) in getattr(self, "_buildings", []):
+        for (x0, y0, x1, y1, tone, along_x) in self._buildings:
             c0, r1 = self.to_px(x0, y0)
             c1, r0 = self.to_px(x1, y1)
             c0, c1, r0, r1 = int(c0), int(c1) + 1, int(r0), int(r1) + 1
@@ -624,4 +623,4 @@ def sheet_geometry(marker: Marker) -> tuple[float, float]:
     return half, half * SHEET_CELLS / PATTERN_CELLS
 
 
-__all__ = ["WorldConfig", "World", "WorldObject", "Agent", "Block", "build_world", "sheet_geometry", "field"]
+__all__ = ["WorldConfig", "World", "WorldObject", "Agent", "Block", "build_world", "sheet_geometry"]
