@@ -93,14 +93,21 @@ def _frames(data: Path | None, count: int, camera_size: tuple[int, int]) -> list
 
 
 def bench_model(
-    path: Path, positioner: MarkerPositioner, frames: list[np.ndarray], warmup: int, iterations: int
+    path: Path,
+    positioner: MarkerPositioner,
+    frames: list[np.ndarray],
+    warmup: int,
+    iterations: int,
+    threads: int = 2,
 ) -> dict:
     model = load_onnx(path, "detect")
     pipeline = PositioningPipeline(Detector(model), positioner)
     stages: dict[str, list[float]] = {"pre": [], "infer": [], "post": [], "pnp": []}
     statuses: dict[str, int] = {}
+    cpu_ms: list[float] = []  # CPU time of all this process's threads, immune to waiting for a core
     for step in range(warmup + iterations):
         image = frames[step % len(frames)]
+        c0 = time.process_time()
         t0 = time.perf_counter()
         tensor, context = pipeline.preprocess(image)
         t1 = time.perf_counter()
@@ -110,7 +117,9 @@ def bench_model(
         t3 = time.perf_counter()
         estimate = pipeline.locate(observations, context)
         t4 = time.perf_counter()
+        c4 = time.process_time()
         if step >= warmup:
+            cpu_ms.append(1000.0 * (c4 - c0))
             for key, value in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
                 stages[key].append(1000.0 * value)
             statuses[estimate.status] = statuses.get(estimate.status, 0) + 1
@@ -127,6 +136,10 @@ def bench_model(
         "latency_ms_total": total,
         "latency_ms_total_median": statistics.median(sum(v) for v in zip(*stages.values())),
         "fps": 1000.0 / total,
+        "cpu_ms_per_frame": statistics.fmean(cpu_ms),
+        # On a loaded machine the wall clock also counts time spent waiting for a core; CPU
+        # time spread over the threads estimates the wall time of an idle machine.
+        "fps_estimate_idle_machine": 1000.0 / (statistics.fmean(cpu_ms) / threads),
         "frames_timed": iterations,
         "pnp_status_counts": statuses,
     }
@@ -149,14 +162,16 @@ def bench_pnp_on_labels(data: Path, positioner: MarkerPositioner, repeats: int =
         )
         for p in paths
     ]
-    timings, markers = [], []
+    timings, cpu, markers = [], [], []
     for _ in range(repeats):
         for image, observations in frames:
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             positioner.estimate(observations, image)
             timings.append(1000.0 * (time.perf_counter() - start))
+            cpu.append(1000.0 * (time.process_time() - cpu_start))
             markers.append(len(observations))
     return {"latency_ms_pnp_mean": statistics.fmean(timings), "latency_ms_pnp_p95": float(np.percentile(timings, 95)),
+            "cpu_ms_pnp_mean": statistics.fmean(cpu),
             "markers_per_frame_mean": statistics.fmean(markers), "frames": len(frames)}  # fmt: skip
 
 
@@ -225,11 +240,12 @@ def main(argv: list[str] | None = None) -> int:
                 models.append(export_untrained(variant, size, Path(scratch)))
         results = []
         for path in models:
-            result = bench_model(path, positioner, frames, args.warmup, args.iterations)
+            result = bench_model(path, positioner, frames, args.warmup, args.iterations, args.threads)
             if args.untrained and str(path).startswith(scratch):
                 result["model"] = Path(path).name + " (untrained, exported by this script)"
             results.append(result)
             print(f"{result['model']}: imgsz {result['imgsz']} -> {result['fps']:.1f} FPS "
+                  f"(idle-machine estimate {result['fps_estimate_idle_machine']:.1f}) "
                   f"(pre {result['latency_ms_pre']:.2f} + infer {result['latency_ms_infer']:.2f} + post "
                   f"{result['latency_ms_post']:.2f} + pnp {result['latency_ms_pnp']:.2f} ms)", file=sys.stderr)  # fmt: skip
     pnp_on_labels = bench_pnp_on_labels(args.data, positioner) if args.data.is_dir() else None
