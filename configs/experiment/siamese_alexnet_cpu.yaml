@@ -1,5 +1,5 @@
 # @package _global_
-# "Siamese AlexNet" sized for a 2-core CPU: the small synthetic pair set, 96x96 inputs, few epochs.
+# "Siamese AlexNet" sized for a 2-core CPU: the small synthetic pair set, 64x64 inputs, few epochs.
 # Same network, loss and optimiser as siamese_alexnet; use it to check the pipeline, not the paper's numbers.
 #   vloc-train experiment=siamese_alexnet_cpu
 defaults:
@@ -11,10 +11,16 @@ tags: [seed000, table1, siamese_alexnet, cpu]
 data:
   data_dir: ${paths.data_dir}/pairs_small
   generate_size: small
-  image_size: 96
+  image_size: 64
   num_workers: 0
   cache_images: true
 
+# Measured for short CPU runs (docs/siamese.md): SGD with momentum at a small lr, fast BN statistics.
+model:
+  lr: 0.003
+  momentum: 0.9
+  bn_momentum: 0.1
+
 trainer:
-  max_epochs: 10
+  max_epochs: 8
   num_sanity_val_steps: 0

@@ -5,10 +5,13 @@ backbone: alexnet
 embedding_dim: 1000
 # euclidean (the paper) | l2_euclidean | cosine
 distance: euclidean
-margin: 1.0
-# SGD as in the paper (lr 0.1); momentum and the cosine schedule are this project's choices.
+# Contrastive margin. 1.0 lets 1000-d sigmoid embeddings collapse to one point in short runs
+# (docs/siamese.md); 5.0 keeps different places apart. The paper does not give its margin.
+margin: 5.0
+# Plain SGD at lr 0.1 as in the paper (momentum 0 = torch.optim.SGD's default); the cosine
+# schedule is this project's choice. Short CPU runs use lr 0.003 with momentum 0.9.
 lr: 0.1
-momentum: 0.9
+momentum: 0.0
 weight_decay: 0.0
 nesterov: false
 scheduler: cosine
