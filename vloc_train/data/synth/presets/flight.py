@@ -75,9 +75,9 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
     if settings["survey"]:
         bounds = (10.0, 10.0, extent - 10.0, extent - 10.0)
         survey_rng = np.random.default_rng(np.random.SeedSequence([seed, 4001]))
-        learning = survey(survey_rng, bounds, spacing_m=LEARNING_SPACING_M, max_length_m=160.0)
-        localization_rng = np.random.default_rng(np.random.SeedSequence([seed, 4001]))
-        localization = survey(localization_rng, bounds, spacing_m=LOCALIZATION_SPACING_M, max_length_m=160.0)
+        learning = survey(survey_rng, bounds, spacing_m=PASSES["learning"][0], max_length_m=160.0)
+        localization_rng = np.random.default_rng(np.random.SeedSequence([seed, 4001]))  # the same flight plan
+        localization = survey(localization_rng, bounds, spacing_m=PASSES["localization"][0], max_length_m=160.0)
         paths["survey"] = {"learning": learning, "localization": localization}
     total = sum(len(p.distances_m) for passes in paths.values() for p in passes.values())
     progress.start(total, f"flight ({size})")

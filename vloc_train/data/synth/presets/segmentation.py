@@ -90,7 +90,8 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
                                         + [record[f] for f in META_CONDITION_FIELDS])
         progress.advance()
     for split, data in per_split.items():
-        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(data["poses"])), np.stack(data["poses"])))
+        poses = np.stack(data["poses"]) if data["poses"] else np.zeros((0, 4, 4))
+        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(poses)), poses))
         write_csv(out / "meta" / f"{split}.csv", ["image"] + META_POSE_FIELDS + ["visit", "boxes"] + META_CONDITION_FIELDS,
                   data["meta"])
     write_camera(out, camera)
