@@ -31,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--threads", type=int, default=2, help="OpenCV threads (default 2: the target machine)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--extent-m", type=float, default=80.0, help="world side in metres (default 80, the presets' world)")
+    parser.add_argument("--resolution-m", type=float, default=0.02, help="ground resolution (default 0.02 m/px)")
     parser.add_argument("--out", default="outputs/bench_generate.json", help="JSON file to write (default outputs/bench_generate.json)")
     args = parser.parse_args(argv)
     if args.images < 1:
@@ -48,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     from vloc_train.data.synth.world import WorldConfig, build_world
 
     started = time.perf_counter()
-    world = build_world(WorldConfig(seed=args.seed))
+    world = build_world(WorldConfig(seed=args.seed, extent_m=args.extent_m, resolution_m=args.resolution_m))
     world_seconds = time.perf_counter() - started
     camera = default_camera(args.width, args.height)
     rng = np.random.default_rng(args.seed)
@@ -61,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         if index % 2 == 0:  # marker field
             aim = rng.uniform([plaza.x0, plaza.y0], [plaza.x1, plaza.y1])
         else:  # anywhere in town
-            aim = rng.uniform(10.0, world.extent_m - 10.0, 2)
+            aim = rng.uniform(0.15 * world.extent_m, 0.85 * world.extent_m, 2)
         back = altitude / math.tan(math.radians(tilt)) if tilt < 89.9 else 0.0
         poses.append(camera_pose((aim[0] - back * math.cos(math.radians(yaw)), aim[1] - back * math.sin(math.radians(yaw)),
                                   altitude), yaw, tilt))
@@ -105,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         "images_per_cpu_second": round(args.images / cpu_seconds, 3),
         "ms_per_image": {key: round(1000 * value / args.images, 3) for key, value in stages.items()},
         "world_build_seconds": round(world_seconds, 3),
+        "world": {"extent_m": args.extent_m, "resolution_m": args.resolution_m, "seed": args.seed},
         "mean_encoded_kb_per_image": round(total_bytes / args.images / 1024, 1),
         "opencv_threads": args.threads,
         "cpu_count": os.cpu_count(),
