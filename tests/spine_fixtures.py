@@ -156,3 +156,27 @@ class RandomImages(L.LightningDataModule):
 
     def test_dataloader(self):
         return DataLoader(self.test_set, batch_size=self.batch_size)
+
+
+class TinyPipeline:
+    """A runtime pipeline in the convention of vloc_runtime: preprocess / infer / postprocess."""
+
+    def __init__(self, model):
+        self.model = model
+        self.input_size = model.input_size
+
+    def preprocess(self, image_bgr: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+        import cv2
+
+        height, width = self.input_size
+        resized = cv2.resize(image_bgr, (width, height))[:, :, ::-1].astype(np.float32) / 255.0
+        return np.ascontiguousarray(resized.transpose(2, 0, 1)[None]), image_bgr.shape[:2]
+
+    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
+        return self.model.run(tensor)
+
+    def postprocess(self, outputs: list[np.ndarray], context: tuple[int, int]) -> bool:
+        return bool(outputs[0][0] > 0.5)
+
+
+TinyModule.runtime_pipeline = "spine_fixtures:TinyPipeline"

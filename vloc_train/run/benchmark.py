@@ -28,6 +28,10 @@ from vloc_train.run import cost
 FRAME_SHAPE = (480, 640, 3)
 
 
+def _significant(value: float, digits: int = 6) -> float:
+    return float(f"{value:.{digits}g}")
+
+
 def median_ms(function: Callable[[], Any], warmup: int, repeats: int) -> float:
     for _ in range(warmup):
         function()
@@ -64,11 +68,11 @@ def bench_module(module: VlocModule, name: str, image_size: tuple[int, int] | No
     row: dict[str, Any] = {
         "model": name, "task": module.task, "imgsz": [height, width], "batch_size": batch_size,
         "params": int(module.parameter_count()), "params_fused": cost.parameter_count(network),
-        "size_mb": round(cost.fp32_size_mb(network), 3), "gflops": round(cost.gflops(network, example), 4),
+        "size_mb": _significant(cost.fp32_size_mb(network)), "gflops": _significant(cost.gflops(network, example)),
     }  # fmt: skip
     with tempfile.TemporaryDirectory(prefix="vloc-bench-") as scratch:
         onnx_path = export_onnx(module, Path(scratch) / f"{name}.onnx", opset=opset, image_size=(height, width)).path
-        row["onnx_mb"] = round(onnx_path.stat().st_size / 1e6, 3)
+        row["onnx_mb"] = _significant(onnx_path.stat().st_size / 1e6)
         onnx_model = load_onnx(onnx_path, module.task, threads=threads)
         pipeline = pipeline_class(module)(onnx_model)
         frame = np.random.default_rng(0).integers(0, 256, FRAME_SHAPE, dtype=np.uint8)
@@ -86,8 +90,8 @@ def bench_module(module: VlocModule, name: str, image_size: tuple[int, int] | No
     for backend, infer_ms in backends.items():
         total = pre_ms + infer_ms + post_ms
         row[backend] = {
-            "latency_ms_pre": round(pre_ms, 3), "latency_ms_infer": round(infer_ms, 3),
-            "latency_ms_post": round(post_ms, 3), "fps": round(1000.0 / total, 2) if total > 0 else None,
+            "latency_ms_pre": _significant(pre_ms, 4), "latency_ms_infer": _significant(infer_ms, 4),
+            "latency_ms_post": _significant(post_ms, 4), "fps": _significant(1000.0 / total, 4) if total > 0 else None,
         }  # fmt: skip
     return row
 
