@@ -52,7 +52,7 @@ def measure(data: Path, model_name: str, imgsz: int, batch: int, steps: int, war
             batch_data = next(iterator)
         loaded = time.perf_counter()
         images_tensor, targets, _ = batch_data
-        loss, _ = module.criterion(module.model(images_tensor), targets)
+        loss, _ = module.criterion(module(images_tensor), targets)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

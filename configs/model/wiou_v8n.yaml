@@ -36,3 +36,5 @@ iou_threshold: 0.7
 max_detections: 300
 soft_nms: false
 soft_nms_sigma: 0.5
+# NHWC memory layout: faster convolutions on CPU (oneDNN) and GPU (AMP)
+channels_last: true
