@@ -1,6 +1,6 @@
 # @package _global_
 # Seed 003 Table II row yolov5s_bisenetv2 sized for a 2-core CPU: synthetic segmentation set (small,
-# 120 images 320x240) at 192x256, AdamW, 25 epochs, faster BatchNorm statistics.
+# 120 images 320x240) at 128x160, AdamW, 20 epochs, faster BatchNorm statistics.
 #   vloc-train experiment=yolov5s_bisenetv2_cpu
 defaults:
   - override /task: segment
@@ -13,17 +13,17 @@ tags: [seed003, table2, yolov5s_bisenetv2, cpu]
 data:
   data_dir: ${paths.data_dir}/segmentation_small
   generate_size: small
-  image_size: [192, 256]
+  image_size: [128, 160]
   batch_size: 8
 
 model:
   optimizer: adamw
-  lr: 0.002
+  lr: 0.003
   momentum: 0.9
   weight_decay: 0.0005
   warmup_epochs: 1
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 25
+  max_epochs: 20
   num_sanity_val_steps: 0

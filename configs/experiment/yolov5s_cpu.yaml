@@ -1,5 +1,5 @@
 # @package _global_
-# Detection-only YOLOv5s sized for a 2-core CPU (synthetic segmentation set, small, 192x256).
+# Detection-only YOLOv5s sized for a 2-core CPU (synthetic segmentation set, small, 128x160).
 #   vloc-train experiment=yolov5s_cpu
 defaults:
   - override /task: segment
@@ -15,17 +15,17 @@ task:
 data:
   data_dir: ${paths.data_dir}/segmentation_small
   generate_size: small
-  image_size: [192, 256]
+  image_size: [128, 160]
   batch_size: 8
   with_masks: false
 
 model:
   optimizer: adamw
-  lr: 0.002
+  lr: 0.003
   momentum: 0.9
   warmup_epochs: 1
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 25
+  max_epochs: 20
   num_sanity_val_steps: 0

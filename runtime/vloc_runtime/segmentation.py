@@ -17,6 +17,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vloc_runtime.detection import batched_nms
 from vloc_runtime.model import OnnxModel, load_onnx
 from vloc_runtime.subcommands import CommandError
 
@@ -47,38 +48,6 @@ def colour_mask(class_ids: np.ndarray, palette: list[list[int]], ignore_index: i
     return lookup[np.clip(class_ids, 0, 255).astype(np.uint8)]
 
 
-def box_iou_matrix(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
-    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
-    intersection = np.clip(bottom_right - top_left, 0, None).prod(axis=2)
-    area_a = (boxes_a[:, 2:] - boxes_a[:, :2]).prod(axis=1)
-    area_b = (boxes_b[:, 2:] - boxes_b[:, :2]).prod(axis=1)
-    return intersection / np.maximum(area_a[:, None] + area_b[None, :] - intersection, 1e-9)
-
-
-def _nms_numpy(boxes: np.ndarray, scores: np.ndarray, iou_threshold: float, soft: bool, sigma: float,
-               score_threshold: float) -> tuple[np.ndarray, np.ndarray]:
-    """Indices kept and their (decayed) scores, by decreasing score. Boxes are xyxy, one class."""
-    remaining = np.arange(len(scores))
-    current = scores.astype(np.float64).copy()
-    ious = box_iou_matrix(boxes, boxes)
-    kept, kept_scores = [], []
-    while remaining.size:
-        best = int(np.argmax(current[remaining]))
-        index = remaining[best]
-        if current[index] < score_threshold:
-            break
-        kept.append(index)
-        kept_scores.append(current[index])
-        remaining = np.delete(remaining, best)
-        if soft:
-            current[remaining] *= np.exp(-(ious[index, remaining] ** 2) / sigma)
-            remaining = remaining[current[remaining] >= score_threshold]
-        else:
-            remaining = remaining[ious[index, remaining] <= iou_threshold]
-    return np.asarray(kept, dtype=np.int64), np.asarray(kept_scores, dtype=np.float32)
-
-
 def postprocess_detections(raw: np.ndarray, scale_xy: tuple[float, float], conf_threshold: float = 0.25,
                            iou_threshold: float = 0.45, soft: bool = True, sigma: float = 0.5,
                            max_detections: int = 300) -> np.ndarray:
@@ -97,13 +66,12 @@ def postprocess_detections(raw: np.ndarray, scale_xy: tuple[float, float], conf_
     centre, size = raw[keep, :2], raw[keep, 2:4]
     boxes = np.concatenate((centre - size / 2, centre + size / 2), axis=1).astype(np.float64)
     scores, class_ids = scores[keep], class_ids[keep]
-    offsets = class_ids[:, None].astype(np.float64) * (boxes.max() + 1.0)
-    kept, kept_scores = _nms_numpy(boxes + offsets, scores, iou_threshold, soft, sigma, score_threshold=0.001)
+    # the detection family's per-class (soft-)NMS, shared with vloc-runtime detect
+    kept, kept_scores = batched_nms(boxes, scores, class_ids, iou_threshold, soft, sigma)
     if soft:  # soft-NMS keeps decayed boxes; the confidence threshold still applies to their final score
         mask = kept_scores > conf_threshold
         kept, kept_scores = kept[mask], kept_scores[mask]
-    order = np.argsort(-kept_scores, kind="stable")[:max_detections]
-    kept, kept_scores = kept[order], kept_scores[order]
+    kept, kept_scores = kept[:max_detections], kept_scores[:max_detections]
     result = np.zeros((len(kept), 6), dtype=np.float32)
     result[:, :4] = boxes[kept] * np.array([scale_xy[0], scale_xy[1], scale_xy[0], scale_xy[1]])
     result[:, 4] = kept_scores

@@ -330,6 +330,36 @@ class SegmentationModule(VlocModule):
     def on_test_epoch_end(self) -> None:
         self._finish("test")
 
+    # ------------------------------------------------------------------ prediction (training side)
+    @torch.no_grad()
+    def predict_image(self, image_bgr: np.ndarray, conf_threshold: float | None = None) -> tuple[np.ndarray | None, np.ndarray]:
+        """Class ids (H, W) at the image's own resolution and boxes (K, 6) in its pixels, with PyTorch.
+
+        The same preprocessing as the runtime; logits are resized bilinearly (half-pixel centres)
+        before the argmax. The reference the runtime's parity test compares against.
+        """
+        from vloc_runtime.segmentation import prepare_segmentation_image
+
+        was_training = self.training
+        self.eval()
+        height, width = image_bgr.shape[:2]
+        tensor = torch.from_numpy(prepare_segmentation_image(image_bgr, self.input_size))[None].to(self.device)
+        outputs = self.network(tensor)
+        class_ids = None
+        if "seg" in outputs:
+            logits = nn.functional.interpolate(outputs["seg"], size=(height, width), mode="bilinear", align_corners=False)
+            class_ids = logits.argmax(dim=1)[0].to(torch.uint8).cpu().numpy()
+        boxes = torch.zeros(0, 6)
+        if "detect" in outputs:
+            threshold = self.hparams.conf_threshold if conf_threshold is None else conf_threshold
+            boxes = detections_from_decoded(outputs["detect"], threshold, self.hparams.iou_threshold,
+                                            self.hparams.nms == "soft", self.hparams.soft_nms_sigma)[0].cpu()
+            boxes = boxes[boxes[:, 4] > threshold]
+            scale = torch.tensor([width / self.input_size[1], height / self.input_size[0]] * 2)
+            boxes[:, :4] *= scale
+        self.train(was_training)
+        return class_ids, boxes.numpy()
+
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
         hp = self.hparams
