@@ -23,6 +23,7 @@ from vloc_train.cli.data import main as vloc_data
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth import generate
 from vloc_train.data.synth.presets import flight, markers, objects, pairs, segmentation
+from vloc_train.data.synth.world import WorldConfig, build_world
 
 
 @pytest.fixture
@@ -34,6 +35,10 @@ def tiny(monkeypatch):
     monkeypatch.setitem(flight.SETTINGS, "small", {"width": 96, "height": 72, "survey": False})
     monkeypatch.setitem(flight.PASSES, "learning", (2.0, "noon", 0))
     monkeypatch.setitem(flight.PASSES, "localization", (4.0, "evening", 1))
+    # A 40 m world at 4 cm/px builds in a fraction of a second; the layout logic is the same.
+    for module in (markers, pairs, segmentation, objects, flight):
+        monkeypatch.setattr(module, "preset_world",
+                            lambda seed: build_world(WorldConfig(seed=int(seed), extent_m=40.0, resolution_m=0.04)))
 
 
 def _hashes(root: Path) -> dict[str, str]:
