@@ -35,7 +35,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from vloc_runtime.commands.pnp import json_safe
 from vloc_runtime.formats import (
     Trajectory,
     atomic_write_text,
@@ -51,7 +50,7 @@ from vloc_runtime.positioning import (
     observations_from_detections,
     read_marker_labels,
 )
-from vloc_runtime.trajectory_metrics import positioning_report
+from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plot_positioning import plot_positions  # noqa: E402

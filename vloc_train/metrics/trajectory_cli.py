@@ -18,7 +18,7 @@ import argparse
 from pathlib import Path
 
 from vloc_runtime.formats import read_trajectory
-from vloc_runtime.trajectory_metrics import ALIGNMENTS, trajectory_metrics
+from vloc_runtime.trajectory_metrics import ALIGNMENTS, json_safe, trajectory_metrics
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,4 +44,5 @@ def run(args: argparse.Namespace) -> dict:
     estimate = read_trajectory(args.est)
     reference = read_trajectory(args.ref)
     result = trajectory_metrics(estimate, reference, args.align, args.delta, args.max_time_diff)
-    return {"est": str(args.est), "ref": str(args.ref), **result}
+    # Undefined values (RPE of a single pose, ATE of < 3 poses) are JSON null, not NaN.
+    return json_safe({"est": str(args.est), "ref": str(args.ref), **result})

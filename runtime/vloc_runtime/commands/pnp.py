@@ -51,7 +51,7 @@ from vloc_runtime.positioning import (
     read_marker_labels,
 )
 from vloc_runtime.subcommands import CommandError
-from vloc_runtime.trajectory_metrics import positioning_report
+from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 CSV_COLUMNS = (
     "image", "timestamp", "status", "x", "y", "z", "qx", "qy", "qz", "qw", "markers_used", "num_points",
@@ -302,17 +302,6 @@ def run(args: argparse.Namespace) -> dict:
         )
     print(json.dumps(json_safe(summary), indent=2))
     return 0
-
-
-def json_safe(value):
-    """NaN / inf (no pose, no error) as JSON null, so every reader can parse the file."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {key: json_safe(item) for key, item in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(item) for item in value]
-    return value
 
 
 def _poses_csv(images: list[Path], estimates: list[PoseEstimate], truth: Trajectory | None) -> str:
