@@ -144,3 +144,13 @@ def test_detect_command_writes_coco_results_that_vloc_metrics_scores(tmp_path, t
 def test_detect_command_refuses_a_model_of_another_task(tmp_path, capsys):
     assert runtime_main(["detect", "--model", str(tmp_path / "missing.onnx"), "--images", str(tmp_path)]) == 2
     assert "error" in capsys.readouterr().err
+
+
+def test_classes_never_suppress_each_other_even_with_negative_coordinates():
+    boxes = np.array([[-300.0, -300.0, 10.0, 10.0], [-300.0, -300.0, 10.0, 10.0], [-290.0, -295.0, 12.0, 9.0]])
+    scores, classes = np.array([0.9, 0.8, 0.7]), np.array([0, 1, 0])
+    for soft in (False, True):
+        keep, _ = batched_nms(boxes, scores, classes, 0.5, soft=soft)
+        assert {0, 1} <= set(keep.tolist())
+        torch_keep, _ = box_ops.batched_nms(torch.tensor(boxes), torch.tensor(scores), torch.tensor(classes), 0.5, soft=soft)
+        assert {0, 1} <= set(torch_keep.tolist())

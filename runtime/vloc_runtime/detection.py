@@ -114,7 +114,8 @@ def batched_nms(boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarra
     if len(scores) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0)
     # Offsetting boxes by class keeps classes from suppressing each other in one pass.
-    offsets = class_ids.astype(np.float64)[:, None] * (float(boxes_xyxy.max()) + 1.0)
+    # (The span, not the maximum: boxes may extend to negative coordinates.)
+    offsets = class_ids.astype(np.float64)[:, None] * (float(boxes_xyxy.max() - boxes_xyxy.min()) + 1.0)
     shifted = boxes_xyxy + offsets
     if soft:
         keep, kept_scores = soft_nms(shifted, scores, sigma)

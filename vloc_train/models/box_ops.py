@@ -76,7 +76,7 @@ def batched_nms(
         keep = torchvision.ops.batched_nms(boxes_xyxy.float(), scores.float(), class_ids, iou_threshold)
         return keep, scores[keep]
     # Offsetting boxes per class keeps classes apart in one soft-NMS pass.
-    offsets = class_ids.to(boxes_xyxy.dtype)[:, None] * (boxes_xyxy.max() + 1)
+    offsets = class_ids.to(boxes_xyxy.dtype)[:, None] * (boxes_xyxy.max() - boxes_xyxy.min() + 1)
     keep, new_scores = soft_nms(boxes_xyxy + offsets, scores, sigma)
     order = torch.argsort(new_scores, descending=True)
     return keep[order], new_scores[order]
