@@ -83,7 +83,7 @@ def build_table(runs: dict[str, dict], stage: str = "test") -> str:
         paper = PAPER[key]
         run = runs.get(key, {})
 
-        def ours(metric: str) -> object:
+        def ours(metric: str, run: dict = run) -> object:
             return run.get(f"{stage}/{metric}")
 
         params = _number(run.get("params"))

@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from siamese_data import make_pairs_dataset
 from vloc_runtime.embedding import prepare_image
 from vloc_runtime.formats import FormatError
+
 from vloc_train.data.pairs_datamodule import PairDataModule, split_records
 
 

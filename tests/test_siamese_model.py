@@ -7,7 +7,14 @@ import torch
 from torch import nn
 
 from vloc_train.models.blocks import count_parameters
-from vloc_train.models.siamese import BACKBONES, EmbeddingBranch, SiameseNetwork, build_backbone, fused_branch, pair_distance
+from vloc_train.models.siamese import (
+    BACKBONES,
+    EmbeddingBranch,
+    SiameseNetwork,
+    build_backbone,
+    fused_branch,
+    pair_distance,
+)
 
 torch.set_num_threads(2)
 

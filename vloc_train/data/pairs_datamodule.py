@@ -20,7 +20,6 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
-
 from vloc_runtime.embedding import prepare_image
 from vloc_runtime.formats import FormatError
 

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.lit.base import VlocModule
@@ -280,7 +279,6 @@ class SiameseModule(VlocModule):
         if stage not in self.evaluations:
             return []
         from matplotlib import pyplot as plt
-
         from vloc_runtime.formats import atomic_write_bytes, atomic_write_text
 
         directory = Path(directory)

@@ -18,8 +18,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-
 from vloc_runtime.formats import FormatError
+
 from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs
 
 REQUIRED_COLUMNS = ("image_a", "image_b", "label", "distance")
