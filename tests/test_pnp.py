@@ -450,3 +450,43 @@ def test_positioning_runs_where_torch_cannot_be_imported(tmp_path: Path) -> None
     result = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["status_counts"] == {"ok": 1}
+
+
+def test_printed_data_bits_fix_the_corner_order_of_a_single_marker(tmp_path: Path) -> None:
+    """A 4x4-bit marker rendered with a known pose: its bits give the first corner, so one marker gives a pose."""
+    from vloc_runtime.positioning import decode_corner_shift, read_marker_patterns
+
+    bits = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
+    sheet = np.full((8, 8), 240, np.uint8)
+    sheet[1:7, 1:7] = 15
+    sheet[2:6, 2:6] = np.where(bits == 1, 240, 15)
+    sheet = cv2.resize(sheet, (400, 400), interpolation=cv2.INTER_NEAREST)
+    marker = Marker(0, 0.0, 0.0, 0.0, 0.6, 30.0)
+    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    pose = look_at(np.array([0.5, -0.8, 2.0]), np.array([0.0, 0.0, 0.0]))
+    rvec, tvec = camera_to_world_to_rvec_tvec(pose)
+    corners, _ = cv2.projectPoints(marker.corners_world(), rvec, tvec, camera.camera_matrix, None)
+    corners = corners.reshape(4, 2)
+    # Sheet pixels of the black square's corners (the 6x6-cell square inside the 8x8 sheet).
+    source = np.float32([[50, 50], [350, 50], [350, 350], [50, 350]])
+    homography = cv2.getPerspectiveTransform(source - 0.5, corners.astype(np.float32))
+    ground = np.full((480, 640), 120, np.uint8)
+    warped = cv2.warpPerspective(sheet, homography, (640, 480), flags=cv2.INTER_AREA, borderValue=0)
+    mask = cv2.warpPerspective(np.full_like(sheet, 255), homography, (640, 480), flags=cv2.INTER_NEAREST)
+    grey = np.where(mask > 0, warped, ground).astype(np.uint8)
+    box = np.r_[corners.min(axis=0), corners.max(axis=0)]
+    quad = refine_marker_quad(grey, box)
+    assert quad is not None
+    shift = decode_corner_shift(grey, quad, bits)
+    assert shift is not None and np.max(np.linalg.norm(np.roll(quad, -shift, axis=0) - corners, axis=1)) < 1.0
+    (tmp_path / "patterns.json").write_text(json.dumps({"patterns": {"0": bits.tolist()}}))
+    patterns = read_marker_patterns(tmp_path / "patterns.json")
+    estimate = MarkerPositioner(camera, {0: marker}, "refined", patterns=patterns).estimate(
+        [MarkerObservation(0, box)], cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    )
+    assert estimate.status == STATUS_OK and np.linalg.norm(estimate.position - pose[:3, 3]) < 0.03
+    without = MarkerPositioner(camera, {0: marker}, "refined").estimate([MarkerObservation(0, box)], grey)
+    assert without.status == STATUS_AMBIGUOUS
+    (tmp_path / "bad.json").write_text(json.dumps({"patterns": {"0": [[0, 2], [1, 1]]}}))
+    with pytest.raises(ValueError, match="square grid of 0/1 bits"):
+        read_marker_patterns(tmp_path / "bad.json")

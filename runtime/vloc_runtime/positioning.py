@@ -178,7 +178,15 @@ def refine_marker_quad(
     if not contours:
         return None
     box_area = max((x1 - x0) * (y1 - y0), 1.0)
-    contour = max(contours, key=cv2.contourArea)
+
+    def inside_crop(candidate: np.ndarray) -> bool:
+        bx, by, bw, bh = cv2.boundingRect(candidate)
+        return bx > 0 and by > 0 and bx + bw < roi.shape[1] and by + bh < roi.shape[0]
+
+    # Ground darker than the threshold joins the black border into one blob that reaches the
+    # crop's edge; the marker, inside its white quiet zone, is the largest blob that does not.
+    enclosed = [c for c in contours if inside_crop(c) and cv2.contourArea(c) >= 0.25 * box_area]
+    contour = max(enclosed or contours, key=cv2.contourArea)
     if cv2.contourArea(contour) < 0.25 * box_area:
         return None
     hull = cv2.convexHull(contour)
@@ -372,6 +380,71 @@ def _fit_sides(contour: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
     return corners
 
 
+def read_marker_patterns(path: str | Path) -> dict[int, np.ndarray]:
+    """Marker id -> (N, N) data bits (1 = white) from a JSON file ``{"patterns": {"<id>": [[...], ...]}}``.
+
+    Row 0 is the marker's top edge, the one from its first corner to its second (the
+    documented corner order); the black border around the data cells is implied.
+    """
+    import json
+
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, "marker patterns file not found")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise FormatError(path, f"not JSON ({error.msg})", error.lineno) from None
+    if not isinstance(data, dict) or not isinstance(data.get("patterns"), dict):
+        raise FormatError(path, 'expected {"patterns": {"<marker id>": [[0/1, ...], ...]}}')
+    patterns = {}
+    for key, rows in data["patterns"].items():
+        bits = np.asarray(rows)
+        if (
+            not key.isdigit()
+            or bits.ndim != 2
+            or bits.shape[0] != bits.shape[1]
+            or not np.isin(bits, (0, 1)).all()
+        ):
+            raise FormatError(path, f"pattern {key!r}: expected a marker id and a square grid of 0/1 bits")
+        patterns[int(key)] = bits.astype(np.uint8)
+    return patterns
+
+
+def decode_corner_shift(grey: np.ndarray, quad: np.ndarray, bits: np.ndarray) -> int | None:
+    """Which of ``quad``'s corners is the marker's first corner, read from its printed data cells.
+
+    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits);
+    each data cell's centre is sampled through the homography of each of the 4 labellings
+    and compared with ``bits``. Returns the shift only when one labelling matches clearly
+    (at most 1 wrong bit, 3 fewer than any other); small or blurred markers return None.
+    """
+    n = bits.shape[0]
+    cells = n + 2
+    canonical = np.float32([[0, 0], [cells, 0], [cells, cells], [0, cells]])
+    centres = np.array([[c + 1.5, r + 1.5] for r in range(n) for c in range(n)], dtype=np.float32).reshape(
+        -1, 1, 2
+    )
+    expected = bits.reshape(-1)
+    mismatches = []
+    for shift in range(4):
+        homography = cv2.getPerspectiveTransform(canonical, np.roll(quad, -shift, axis=0).astype(np.float32))
+        points = cv2.perspectiveTransform(centres, homography).reshape(-1, 2)
+        samples = cv2.remap(
+            grey, points[:, 0:1].astype(np.float32), points[:, 1:2].astype(np.float32), cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        ).reshape(-1).astype(np.float64)  # fmt: skip
+        low, high = samples.min(), samples.max()
+        if high - low < 30:
+            return None  # no contrast between the cells: cannot read them
+        mismatches.append(int(np.sum((samples > (low + high) / 2) != expected.astype(bool))))
+    order = np.argsort(mismatches)
+    best, second = mismatches[order[0]], mismatches[order[1]]
+    if best <= 1 and second >= best + 3:
+        return int(order[0])
+    return None
+
+
 @dataclass(frozen=True)
 class _MarkerPoints:
     marker: Marker
@@ -393,6 +466,7 @@ class MarkerPositioner:
         min_points: int = 4,
         outlier_marker_px: float = 3.0,
         max_reprojection_px: float = 3.0,
+        patterns: dict[int, np.ndarray] | None = None,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -404,6 +478,9 @@ class MarkerPositioner:
         self.min_points = max(4, min_points)
         self.outlier_marker_px = outlier_marker_px
         self.max_reprojection_px = max_reprojection_px
+        # Printed data bits per marker id: read from the image, they fix each marker's corner
+        # order, so a single marker is enough for a pose.
+        self.patterns = patterns or {}
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
@@ -423,6 +500,12 @@ class MarkerPositioner:
         if self.keypoints == "refined" and grey is not None:
             quad = refine_marker_quad(grey, box, camera=self.camera)
             if quad is not None:
+                bits = self.patterns.get(marker.id)
+                shift = decode_corner_shift(grey, quad, bits) if bits is not None else None
+                if shift is not None:
+                    return _MarkerPoints(
+                        marker, diagonal_intersection(quad), np.roll(quad, -shift, axis=0), True
+                    )
                 return _MarkerPoints(marker, diagonal_intersection(quad), quad, False)
         return _MarkerPoints(marker, box_centre, None, False)
 

@@ -49,6 +49,7 @@ from vloc_runtime.positioning import (
     PoseEstimate,
     PositioningPipeline,
     read_marker_labels,
+    read_marker_patterns,
 )
 from vloc_runtime.subcommands import CommandError
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
@@ -100,6 +101,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default="refined",
         help="refined (default): fit each marker's square inside its box; box-centre: marker centre = box centre (the paper); "
         "label-corners: corners from --oracle-labels (geometry only)",
+    )
+    parser.add_argument(
+        "--patterns",
+        type=Path,
+        help="marker data bits (JSON, scripts/export_marker_patterns.py): the corner order is read from the image, "
+        "so one marker suffices (default: marker_patterns.json next to --markers, if present)",
     )
     parser.add_argument(
         "--oracle-labels", type=Path, metavar="DIR", help="YOLO labels to use instead of the detector's boxes"
@@ -235,6 +242,13 @@ def run(args: argparse.Namespace) -> dict:
     levels = args.altitude_levels or dataset_altitude_levels(args.images)
     groups = read_groups(meta_path, images, levels) if meta_path else {}
 
+    patterns_path = args.patterns or (args.markers.parent / "marker_patterns.json")
+    patterns = read_marker_patterns(patterns_path) if args.patterns or patterns_path.is_file() else None
+    unknown_patterns = sorted(set(patterns or {}) - set(markers))
+    if unknown_patterns:
+        raise CommandError(
+            f"{patterns_path}: patterns for marker id(s) {unknown_patterns} that {args.markers} does not list"
+        )
     positioner = MarkerPositioner(
         camera,
         markers,
@@ -242,6 +256,7 @@ def run(args: argparse.Namespace) -> dict:
         ransac_min_markers=args.ransac_min_markers,
         ransac_threshold_px=args.ransac_threshold,
         max_reprojection_px=args.max_reprojection,
+        patterns=patterns,
     )
     pipeline = (
         PositioningPipeline(make_detector(args.model, args.score_threshold), positioner)
@@ -285,6 +300,7 @@ def run(args: argparse.Namespace) -> dict:
         "status_counts": {k: v for k, v in counts.items() if v},
         "keypoints": args.keypoints,
         "source": "oracle-labels" if pipeline is None else str(args.model),
+        "patterns": str(patterns_path) if patterns else None,
         "fps_sequential": len(images) / elapsed if elapsed > 0 else math.nan,
         "trajectory": str(args.out / "trajectory.tum"),
         "poses_csv": str(args.out / "poses.csv"),
