@@ -123,3 +123,16 @@ def test_ddp_cpu_runs_two_processes(tmp_path: Path) -> None:
     assert metrics["global_step"] == 2 * 6
     assert (run / "train_ddp_process_1.log").exists()  # the second rank was launched
     assert (run / "checkpoints" / "best.ckpt").is_file() and "test/auc_roc" in metrics
+
+
+@pytest.mark.slow
+def test_multirun_writes_one_directory_per_job(tmp_path: Path) -> None:
+    from spine_run import cli
+
+    result = cli("vloc-train", "-m", *TINY, "trainer.max_epochs=1", "seed=1,2", cwd=tmp_path, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    jobs = sorted(tmp_path.glob("multirun/*/*/[0-9]*"))
+    assert [job.name for job in jobs] == ["0", "1"]
+    assert re.fullmatch(r"\d{4}-\d{2}-\d{2}/\d{2}-\d{2}-\d{2}", f"{jobs[0].parent.parent.name}/{jobs[0].parent.name}")
+    seeds = [json.loads((job / "metrics.json").read_text())["seed"] for job in jobs]
+    assert seeds == [1, 2]

@@ -6,7 +6,8 @@ defaults:
 run:
   dir: ${paths.log_dir}/${oc.select:task.name,none}/${experiment_name}/${now:%Y-%m-%d_%H-%M-%S}
 sweep:
-  dir: ${paths.root_dir}/multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  # Relative to the launch directory: hydra.runtime.cwd is not known yet when the sweeper starts.
+  dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
   subdir: ${hydra.job.num}
 job:
   chdir: false
