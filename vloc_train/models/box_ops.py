@@ -72,11 +72,13 @@ def batched_nms(
     """Per-class NMS. Returns (kept indices, kept scores) sorted by score."""
     if boxes_xyxy.numel() == 0:
         return torch.zeros(0, dtype=torch.long, device=boxes_xyxy.device), scores[:0]
-    if not soft:
-        keep = torchvision.ops.batched_nms(boxes_xyxy.float(), scores.float(), class_ids, iou_threshold)
-        return keep, scores[keep]
-    # Offsetting boxes per class keeps classes apart in one soft-NMS pass.
+    # Offsetting boxes per class by the coordinate span keeps classes apart in one pass.
+    # (torchvision.ops.batched_nms offsets by max + 1, which lets classes overlap when boxes
+    # reach negative coordinates, so it is not used.)
     offsets = class_ids.to(boxes_xyxy.dtype)[:, None] * (boxes_xyxy.max() - boxes_xyxy.min() + 1)
+    if not soft:
+        keep = torchvision.ops.nms((boxes_xyxy + offsets).float(), scores.float(), iou_threshold)
+        return keep, scores[keep]
     keep, new_scores = soft_nms(boxes_xyxy + offsets, scores, sigma)
     order = torch.argsort(new_scores, descending=True)
     return keep[order], new_scores[order]
