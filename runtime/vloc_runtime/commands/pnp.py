@@ -301,7 +301,8 @@ def run(args: argparse.Namespace) -> dict:
         "keypoints": args.keypoints,
         "source": "oracle-labels" if pipeline is None else str(args.model),
         "patterns": str(patterns_path) if patterns else None,
-        "fps_sequential": len(images) / elapsed if elapsed > 0 else math.nan,
+        # Frames per second of the whole loop (image read, detection, keypoints, PnP), one at a time.
+        "fps": len(images) / elapsed if elapsed > 0 else math.nan,
         "trajectory": str(args.out / "trajectory.tum"),
         "poses_csv": str(args.out / "poses.csv"),
     }
