@@ -262,52 +262,53 @@ def _refine_edges(
     and the white quiet zone locates the edge to a small fraction of a pixel. Lines are fitted
     in undistorted pixels when ``camera`` is given.
     """
-    centre = quad.mean(axis=0)
+    starts, ends = quad, np.roll(quad, -1, axis=0)
+    lengths = np.linalg.norm(ends - starts, axis=1)
+    if lengths.min() < 6:
+        return None
+    directions = (ends - starts) / lengths[:, None]
+    normals = np.column_stack([-directions[:, 1], directions[:, 0]])
+    outward = np.sign(np.sum(normals * ((starts + ends) / 2 - quad.mean(axis=0)), axis=1))
+    normals *= np.where(outward == 0, 1.0, outward)[:, None]
+    # Stay within the black border (1/6 of the side) and the white quiet zone around it.
+    reach = float(np.clip(0.12 * lengths.min(), 1.5, 4.0))
+    steps = np.linspace(-reach, reach, int(round(2 * reach / 0.25)) + 1)
+    along = np.linspace(0.15, 0.85, max(6, int(lengths.mean() / 2)))
+    # All four sides in one remap: (4 sides, samples along, steps across).
+    bases = starts[:, None, :] + along[None, :, None] * (ends - starts)[:, None, :]
+    samples = bases[:, :, None, :] + steps[None, None, :, None] * normals[:, None, None, :]
+    count = len(along)
+    profiles = cv2.remap(
+        roi, samples[..., 0].reshape(4 * count, -1).astype(np.float32), samples[..., 1].reshape(4 * count, -1).astype(np.float32),
+        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float64)  # fmt: skip
+    third = max(len(steps) // 3, 1)
+    dark = profiles[:, :third].mean(axis=1)
+    bright = profiles[:, -third:].mean(axis=1)
+    level = (dark + bright) / 2
+    above = profiles >= level[:, None]
+    first = np.argmax(above, axis=1)
+    # A clear dark-to-light step (not occluded, not glare) that starts dark.
+    usable = (bright - dark >= 20) & above.any(axis=1) & (first > 0)
+    rows = np.nonzero(usable)[0]
+    k = first[rows]
+    before, after = profiles[rows, k - 1], profiles[rows, k]
+    fraction = (level[rows] - before) / np.maximum(after - before, 1e-6)
+    shift = steps[k - 1] + fraction * (steps[k] - steps[k - 1])
+    side_of_row = rows // count
+    edge_points = bases.reshape(-1, 2)[rows] + shift[:, None] * normals[side_of_row]
+    if camera is not None and len(edge_points):
+        edge_points = _undistort_pixels(edge_points + offset, camera) - offset
     lines = []
-    for index in range(4):
-        start, end = quad[index], quad[(index + 1) % 4]
-        length = float(np.linalg.norm(end - start))
-        if length < 6:
+    for side in range(4):
+        points = edge_points[side_of_row == side]
+        if len(points) < 3:
             return None
-        direction = (end - start) / length
-        normal = np.array([-direction[1], direction[0]])
-        if np.dot(normal, (start + end) / 2 - centre) < 0:
-            normal = -normal  # outward
-        # Stay within the black border (1/6 of the side) and the white quiet zone around it.
-        reach = float(np.clip(0.12 * length, 1.5, 4.0))
-        steps = np.linspace(-reach, reach, int(round(2 * reach / 0.25)) + 1)
-        along = np.linspace(0.15, 0.85, max(6, int(length / 2)))
-        bases = start[None, :] + along[:, None] * (end - start)[None, :]
-        samples = bases[:, None, :] + steps[None, :, None] * normal[None, None, :]
-        profiles = cv2.remap(
-            roi, samples[..., 0].astype(np.float32), samples[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        )  # fmt: skip
-        third = max(len(steps) // 3, 1)
-        dark = profiles[:, :third].mean(axis=1)
-        bright = profiles[:, -third:].mean(axis=1)
-        level = (dark + bright) / 2
-        above = profiles >= level[:, None]
-        first = np.argmax(above, axis=1)
-        # A clear dark-to-light step (not occluded, not glare) that starts dark.
-        usable = (bright - dark >= 20) & above.any(axis=1) & (first > 0)
-        rows = np.nonzero(usable)[0]
-        k = first[rows]
-        before, after = profiles[rows, k - 1], profiles[rows, k]
-        fraction = (level[rows] - before) / np.maximum(after - before, 1e-6)
-        shift = steps[k - 1] + fraction * (steps[k] - steps[k - 1])
-        edge_points = bases[rows] + shift[:, None] * normal[None, :]
-        if len(edge_points) < 3:
-            return None
-        points = np.asarray(edge_points)
-        if camera is not None:
-            points = _undistort_pixels(points + offset, camera) - offset
-        line = (
+        lines.append(
             cv2.fitLine(points.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
             .reshape(4)
             .astype(np.float64)
         )
-        lines.append(line)
     corners = []
     for index in range(4):
         point = _line_intersection(lines[index - 1], lines[index])
