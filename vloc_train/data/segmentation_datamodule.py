@@ -236,7 +236,9 @@ class SegmentationDataModule(L.LightningDataModule):
         batch = self.hparams.batch_size if shuffle else (self.hparams.eval_batch_size or self.hparams.batch_size)
         generator = torch.Generator().manual_seed(self.hparams.seed)
         return DataLoader(self.samples[split], batch_size=batch, shuffle=shuffle, num_workers=self.hparams.num_workers,
-                          collate_fn=collate_segmentation, generator=generator, drop_last=False,
+                          collate_fn=collate_segmentation, generator=generator,
+                          # a lone last training sample breaks BatchNorm on PSPNet's 1x1 pooled map
+                          drop_last=shuffle and len(self.samples[split]) % batch == 1,
                           persistent_workers=self.hparams.num_workers > 0)
 
     def train_dataloader(self) -> DataLoader:
