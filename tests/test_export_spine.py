@@ -112,3 +112,15 @@ def test_failed_export_keeps_the_previous_file(exported: tuple[TinyModule, Path]
         export_onnx(TinyModule(), target)
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["model.onnx"]
+
+
+def test_runtime_info_prints_the_metadata(exported: tuple[TinyModule, Path], capsys: pytest.CaptureFixture[str]) -> None:
+    from vloc_runtime.cli import main as runtime_main
+
+    _, path = exported
+    assert runtime_main(["info", "--model", str(path), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["metadata"]["vloc_task"] == "siamese" and shown["metadata"]["input_size"] == [16, 16]
+    assert shown["inputs"][0]["name"] == "images" and shown["inputs"][0]["shape"][0] == "batch"
+    assert runtime_main(["info", "--model", str(path), "--task", "siamese"]) == 0
+    assert "vloc siamese model, format version 1" in capsys.readouterr().out
