@@ -12,19 +12,25 @@ experiment_name: quickstart
 seed: 0
 tags: [quickstart]
 
+# Training knobs measured by the Siamese engineer (docs/siamese.md): 64 px inputs, the paper's
+# 11 pairs per batch, SGD with momentum at lr 0.003, contrastive margin 5 (margin 1 lets the
+# 1000-d sigmoid embeddings collapse), fast BatchNorm statistics for a short run.
 data:
   data_dir: ${paths.data_dir}/pairs_small
-  image_size: 96
-  batch_size: 16
+  image_size: 64
+  batch_size: 11
   eval_batch_size: 64
   cache_images: true
 
 model:
-  lr: 0.05
+  lr: 0.003
+  momentum: 0.9
+  margin: 5.0
+  bn_momentum: 0.1
   scheduler: cosine
 
 trainer:
-  max_epochs: 6
+  max_epochs: 5
   num_sanity_val_steps: 0
 
 export_onnx: true

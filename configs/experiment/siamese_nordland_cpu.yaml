@@ -12,13 +12,16 @@ seed: 0
 tags: [seed000, nordland, real, cpu]
 
 data:
-  # Nordland frames are 64x32 (w x h); doubled so the stride-32 backbone keeps a 2x4 map.
-  image_size: [64, 128]
+  # Nordland frames are 64x32 (w x h), used at their own size (the stride-32 map is 1x2).
+  image_size: [32, 64]
   batch_size: 32
   num_workers: 0
+  # The first 2000 training pairs (1000 places) keep an epoch to a few CPU minutes; null = all 5000.
+  max_pairs: 2000
 
 model:
   lr: 0.003
+  momentum: 0.9
   margin: 5.0
   bn_momentum: 0.1
 
