@@ -231,7 +231,8 @@ def save_detection_plots(result: DetectionResult, directory: Path, prefix: str =
         if len(recall):
             axis.plot(recall, precision, linewidth=0.8, label=name)
     axis.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=f"PR at IoU 0.5 (mAP50 {result.map50:.3f})")
-    axis.legend(fontsize=6, loc="lower left")
+    if axis.get_legend_handles_labels()[0]:
+        axis.legend(fontsize=6, loc="lower left")
     paths.append(directory / f"{prefix}pr_curve.png")
     figure.savefig(paths[-1], dpi=120, bbox_inches="tight")
     plt.close(figure)
