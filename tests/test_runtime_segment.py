@@ -11,10 +11,10 @@ import numpy as np
 import onnx
 import pytest
 import torch
-
 from vloc_runtime.cli import main as runtime_main
 from vloc_runtime.segmentation import Segmenter
 from vloc_runtime.subcommands import CommandError
+
 from vloc_train.cli.metrics import main as metrics_main
 from vloc_train.export.onnx_export import export_onnx, verify_onnx
 from vloc_train.lit.segment import SegmentationModule
@@ -155,6 +155,7 @@ def test_wrong_task_model_is_refused(tmp_path: Path, exported) -> None:
 
 def test_runtime_box_postprocessing_matches_training_side_soft_nms() -> None:
     from vloc_runtime.segmentation import postprocess_detections
+
     from vloc_train.lit.segment import detections_from_decoded
 
     # (cx, cy, w, h, obj, cls0, cls1): two overlapping class-0 boxes, one class-1 box on top of them

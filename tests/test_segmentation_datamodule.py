@@ -8,8 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from vloc_runtime.formats import FormatError
+
 from vloc_train.data.formats.masks import write_segmentation_dataset_yaml
 from vloc_train.data.segmentation_datamodule import SegmentationDataModule
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import lightning as L
 import pytest
 import torch
-
 from vloc_runtime.formats import FormatError
+
 from vloc_train.data.segmentation_datamodule import SegmentationDataModule
 from vloc_train.lit.segment import SegmentationModule
 

@@ -21,9 +21,9 @@ import lightning as L
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
-
 from vloc_runtime.formats import FormatError
 from vloc_runtime.segmentation import prepare_segmentation_image
+
 from vloc_train.data.formats.masks import SegmentationDataset, read_mask, read_segmentation_dataset
 from vloc_train.data.formats.yolo import label_path_for, read_yolo_labels
 

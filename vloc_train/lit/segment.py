@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-
 from vloc_runtime.formats import FormatError
+
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.segmentation import SegmentationLoss
 from vloc_train.losses.yolov5_detection import YoloV5DetectionLoss

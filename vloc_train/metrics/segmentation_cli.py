@@ -17,9 +17,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-
 from vloc_runtime.formats import FormatError
 from vloc_runtime.subcommands import CommandError
+
 from vloc_train.metrics.segmentation import SegmentationScores
 
 MASK_SUFFIXES = (".png", ".tif", ".tiff", ".bmp")
