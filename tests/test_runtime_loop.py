@@ -162,3 +162,17 @@ def test_loop_refuses_a_model_of_another_task(tmp_path: Path) -> None:
     cv2.imwrite(str(images / "a.png"), np.zeros((8, 8, 3), np.uint8))
     result = run_runtime("loop", "--model", str(path), "--images", str(images))
     assert result.returncode == 2 and "siamese" in result.stderr
+
+
+def test_untrained_export_needs_an_explicit_threshold(tmp_path: Path) -> None:
+    module = SiameseModule(backbone="alexnet", embedding_dim=8, input_size=[64, 64])  # never validated: threshold NaN
+    path = tmp_path / "untrained.onnx"
+    export_onnx(module, path)
+    images = tmp_path / "images"
+    images.mkdir()
+    for index, image in enumerate(_textures(2, 3)):
+        cv2.imwrite(str(images / f"{index}.png"), image)
+    refused = run_runtime("loop", "--model", str(path), "--images", str(images))
+    assert refused.returncode == 2 and "--threshold" in refused.stderr
+    accepted = run_runtime("loop", "--model", str(path), "--images", str(images), "--threshold", "0.5", "--min-gap", "1")
+    assert accepted.returncode == 0, accepted.stderr

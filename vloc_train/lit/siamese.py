@@ -18,8 +18,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from vloc_runtime.subcommands import CommandError
-
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.contrastive import contrastive_loss
 from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs, pr_curve, roc_curve
@@ -209,11 +207,12 @@ class SiameseModule(VlocModule):
     def export_metadata(self) -> dict[str, str]:
         threshold = float(self.distance_threshold)
         if not math.isfinite(threshold):
-            raise CommandError("this checkpoint has no validation distance threshold; export a checkpoint saved after validation")
+            # An untrained network (vloc-bench) has none; the runtime then asks for --threshold.
+            log.warning("no validation distance threshold yet; exporting distance_threshold=nan")
         return {
             "embedding_dim": str(self.hparams.embedding_dim),
             "distance": self.hparams.distance,
-            "distance_threshold": repr(threshold),
+            "distance_threshold": repr(threshold) if math.isfinite(threshold) else "NaN",
             "input_size": json.dumps(list(self.input_size)),
             "normalisation": json.dumps({"scale": 1.0 / 255.0, "mode": self.hparams.input_norm, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
             "backbone": self.hparams.backbone,

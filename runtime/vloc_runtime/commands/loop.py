@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import csv
 import io
+import math
 import sys
 from pathlib import Path
 
@@ -81,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
     embedder = SiameseEmbedder(args.model)
     frames = list_images(args.images)
     threshold = embedder.distance_threshold if args.threshold is None else args.threshold
+    if not math.isfinite(threshold):
+        raise CommandError(f"{args.model}: the model carries no validation distance threshold (exported before validation); pass --threshold")
     detector = LoopDetector(embedder.embedding_dim, embedder.distance, threshold, args.min_gap, args.keyframe_every, args.backend)
     keyframe_names: dict[int, str] = {}
     if args.database is not None:
