@@ -124,3 +124,14 @@ def test_one_fit_epoch_with_warmup_schedule_and_metrics(toy, tmp_path):
     assert module.hparams.class_names == ["red", "green", "blue"]
     paths = module.save_plots("val", tmp_path / "plots")
     assert {p.name for p in paths} == {"val_pr_curve.png", "val_f1_curve.png", "val_confusion_matrix.png"}
+
+
+def test_ram_cache_gives_the_same_samples(toy):
+    cached = DetectionDataModule(str(toy), imgsz=128, num_workers=0, cache=True, validate=False)
+    plain = DetectionDataModule(str(toy), imgsz=128, num_workers=0, cache=False, validate=False)
+    cached.setup("fit")
+    plain.setup("fit")
+    assert all(image is not None for image in cached.datasets["train"].cache)
+    for index in (0, 5):
+        a, b = cached.datasets["train"][index], plain.datasets["train"][index]
+        assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
