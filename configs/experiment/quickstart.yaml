@@ -37,5 +37,7 @@ export_onnx: true
 after_run:
   _target_: vloc_train.run.quickstart.loop_demo
   flight_dir: ${paths.data_dir}/flight_small
+  # The 24 m loop of seed 000: its localization pass queried against its learning pass.
+  trajectory: loop
   seed: 0
   size: small
