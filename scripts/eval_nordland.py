@@ -55,19 +55,22 @@ def embed_images(embedder, paths: list[Path], batch_size: int = 64) -> dict[Path
 
 def recall_at_1(embedder, source: Path, embeddings: dict[Path, np.ndarray], tolerance: int) -> dict[str, float]:
     """Summer queries against the winter database, by sorted file-name index."""
-    from vloc_runtime.embedding import embedding_distance
-
     names = sorted(p.name for p in (source / "summer").iterdir() if p.suffix == ".png")
     summer = [source.joinpath("summer", n).resolve() for n in names]
     winter = [source.joinpath("winter", n).resolve() for n in names]
     if not all(p in embeddings for p in summer + winter):
         return {}
-    database = np.stack([embeddings[p] for p in winter])
-    hits = 0
-    for index, path in enumerate(summer):
-        best = int(np.argmin(embedding_distance(embeddings[path], database, embedder.distance)))
-        hits += abs(best - index) <= tolerance
-    return {"recall_at_1": hits / len(summer), "recall_at_1_tolerance_places": tolerance, "queries": len(summer)}
+    queries = np.stack([embeddings[p] for p in summer]).astype(np.float64)
+    database = np.stack([embeddings[p] for p in winter]).astype(np.float64)
+    if embedder.distance in ("l2_euclidean", "cosine"):
+        queries /= np.maximum(np.linalg.norm(queries, axis=1, keepdims=True), 1e-12)
+        database /= np.maximum(np.linalg.norm(database, axis=1, keepdims=True), 1e-12)
+    # One matrix product instead of a scan per query; the ranking is the same for every
+    # distance here (squared Euclidean, and 1 - cosine on unit vectors, are monotone in it).
+    squared = (queries**2).sum(1)[:, None] + (database**2).sum(1)[None, :] - 2.0 * queries @ database.T
+    best = np.argmin(squared, axis=1)
+    hits = np.abs(best - np.arange(len(summer))) <= tolerance
+    return {"recall_at_1": float(hits.mean()), "recall_at_1_tolerance_places": tolerance, "queries": len(summer)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -16,8 +16,8 @@ data:
   image_size: [32, 64]
   batch_size: 32
   num_workers: 0
-  # The first 2000 training pairs (1000 places) keep an epoch to a few CPU minutes; null = all 5000.
-  max_pairs: 2000
+  # The first 1200 training pairs (600 places) keep an epoch to a few CPU minutes; null = all 5000.
+  max_pairs: 1200
 
 model:
   lr: 0.003
@@ -26,5 +26,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 4
+  max_epochs: 2
   num_sanity_val_steps: 0
