@@ -1,5 +1,5 @@
 # CamVid (real, 11 classes, void -> ignore 255), after
-#   vloc-data convert camvid ../shared/data/camvid_segnet_val --out datasets/camvid --test-fraction 0.3 --val-fraction 0.1
+#   vloc-data convert camvid ../shared/data/camvid_segnet_val --out datasets/camvid --test-fraction 0.3 --val-fraction 0.2
 # (the shared sample is CamVid's 101-image val split: we train on part of it and test on the rest).
 defaults:
   - segmentation

@@ -1,7 +1,7 @@
 # @package _global_
 # YOLOv5s + PSPNet, segmentation only, on real CamVid (11 classes, void ignored), sized for a 2-core CPU.
 # The shared sample is CamVid's 101-image val split; convert it first (train on part, test on the rest):
-#   vloc-data convert camvid ../shared/data/camvid_segnet_val --out datasets/camvid --test-fraction 0.3 --val-fraction 0.2
+#   vloc-data convert camvid ../shared/data/camvid_segnet_val --out datasets/camvid --test-fraction 0.3 --val-fraction 0.2   (50 train / 20 val / 31 test)
 #   vloc-train experiment=yolov5s_psp_camvid_cpu
 defaults:
   - override /task: segment
@@ -12,7 +12,7 @@ seed: 0
 tags: [seed003, camvid, cpu]
 
 data:
-  image_size: [192, 256]
+  image_size: [128, 160]
   batch_size: 8
 
 model:
@@ -25,5 +25,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 40
+  max_epochs: 10
   num_sanity_val_steps: 0
