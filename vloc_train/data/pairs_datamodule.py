@@ -168,20 +168,22 @@ class PairDataModule(L.LightningDataModule):
         )
 
     def _validate(self) -> bool:
+        """Run the shared validator; True when it ran and passed (it has then decoded every image)."""
         try:
             from vloc_train.data.validate import validate
         except ImportError:  # the validator is optional at import time only
             log.warning("vloc_train.data.validate is not available; skipping dataset validation")
-            return
+            return False
         report = validate(self.data_dir)
         if not report.ok:
-            print(report.format_report())
+            print(report.format_report(max_lines=20))
             first = report.problems[0]
             raise FormatError(
                 first.file,
-                f"dataset {self.data_dir} failed validation ({len(report.problems)} problem(s)): {first.message}",
+                f"{first.message} (dataset {self.data_dir} failed validation with {len(report.problems)} error(s))",
                 first.line,
             )
+        return True
 
     def _read(self, name: str | None, required: bool) -> list | None:
         from vloc_train.data.formats.pairs import read_pairs_csv
