@@ -6,11 +6,12 @@ import math
 from pathlib import Path
 
 import numpy as np
-from vloc_runtime.formats import CameraModel, write_camera_yaml
+from vloc_runtime.formats import CameraModel, Trajectory, write_camera_yaml, write_tum
 
-from vloc_train.data.synth.camera import DEFAULT_DISTORTION
+from vloc_train.data.synth.camera import DEFAULT_DISTORTION, camera_pose
 from vloc_train.data.synth.conditions import Condition
 from vloc_train.data.synth.generate import generator_stamp
+from vloc_train.data.synth.io import write_csv
 from vloc_train.data.synth.world import World, WorldConfig, build_world
 
 
@@ -64,3 +65,44 @@ def pose_record(pose: np.ndarray) -> dict[str, str]:
 META_POSE_FIELDS = ["x", "y", "altitude_m", "yaw_deg", "tilt_deg"]
 META_CONDITION_FIELDS = Condition.record_fields()
 DISTORTION = DEFAULT_DISTORTION
+
+
+def pose_aimed_at(aim_xy: np.ndarray, altitude: float, yaw_deg: float, tilt_deg: float, roll_deg: float,
+                  max_back_m: float = math.inf) -> np.ndarray:
+    """Camera-to-world pose at ``altitude`` whose optical axis meets the ground at ``aim_xy``.
+
+    The camera stands back from the aim point along its heading, at most ``max_back_m``
+    (so low tilts do not put it far outside the world).
+    """
+    back = min(altitude / math.tan(math.radians(tilt_deg)), max_back_m) if tilt_deg < 89.999 else 0.0
+    yaw = math.radians(yaw_deg)
+    position = (aim_xy[0] - back * math.cos(yaw), aim_xy[1] - back * math.sin(yaw), altitude)
+    return camera_pose(position, yaw_deg, tilt_deg, roll_deg)
+
+
+class SplitSideFiles:
+    """Per-split poses (TUM) and meta CSV rows of a still-image dataset, written at the end."""
+
+    def __init__(self, count_column: str, splits: tuple[str, ...] = ("train", "val", "test")):
+        self.count_column = count_column
+        self.poses: dict[str, list[np.ndarray]] = {split: [] for split in splits}
+        self.meta: dict[str, list[list[object]]] = {split: [] for split in splits}
+
+    def next_frame(self, split: str) -> int:
+        return len(self.poses[split])
+
+    def add(self, split: str, image_name: str, pose: np.ndarray, condition: Condition, visit: int, count: int) -> None:
+        record = {**pose_record(pose), **condition.as_record()}
+        self.poses[split].append(pose)
+        self.meta[split].append([image_name] + [record[f] for f in META_POSE_FIELDS] + [visit, count]
+                                + [record[f] for f in META_CONDITION_FIELDS])
+
+    def split_counts(self) -> dict[str, int]:
+        return {split: len(poses) for split, poses in self.poses.items()}
+
+    def write(self, out: Path) -> None:
+        for split, poses in self.poses.items():
+            matrices = np.stack(poses) if poses else np.zeros((0, 4, 4))
+            write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(matrices)), matrices))
+            write_csv(out / "meta" / f"{split}.csv",
+                      ["image"] + META_POSE_FIELDS + ["visit", self.count_column] + META_CONDITION_FIELDS, self.meta[split])

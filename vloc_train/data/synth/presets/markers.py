@@ -14,24 +14,22 @@ camera-to-world, sorted file-name order, frame index as timestamp), ``meta/{spli
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
-from vloc_runtime.formats import Trajectory, write_markers_csv, write_tum
+from vloc_runtime.formats import write_markers_csv
 
-from vloc_train.data.synth.camera import camera_pose, default_camera
+from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_text, write_yaml
 from vloc_train.data.synth.labels import MIN_VISIBLE, format_voc, format_yolo_pose, marker_labels
 from vloc_train.data.synth.markers import marker_names
 from vloc_train.data.synth.presets._common import (
-    META_CONDITION_FIELDS,
-    META_POSE_FIELDS,
+    SplitSideFiles,
     camera_record,
     header,
-    pose_record,
+    pose_aimed_at,
     preset_world,
     split_assignment,
     world_record,
@@ -59,20 +57,17 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
     splits = split_assignment(rng, total)
     names = marker_names()
     progress.start(total, f"markers ({size})")
-    per_split: dict[str, dict[str, list]] = {s: {"poses": [], "meta": []} for s in ("train", "val", "test")}
+    side_files = SplitSideFiles("labelled_markers")
     instance_counts = np.zeros(len(names), int)
     for index in range(total):
         split = splits[index]
-        frame = len(per_split[split]["poses"])
+        frame = side_files.next_frame(split)
         target = world.markers[int(rng.integers(len(world.markers)))]
         tilt = float(rng.choice(TILTS_DEG))
         altitude = float(rng.choice(ALTITUDES_M)) * rng.uniform(0.9, 1.1)
         yaw = float(rng.uniform(0, 360))
         aim = np.array([target.x, target.y]) + rng.normal(0.0, AIM_SPREAD_M, 2)
-        # Put the camera where its optical axis meets the ground at the aim point.
-        back = altitude / math.tan(math.radians(tilt)) if tilt < 89.999 else 0.0
-        position = (aim[0] - back * math.cos(math.radians(yaw)), aim[1] - back * math.sin(math.radians(yaw)), altitude)
-        pose = camera_pose(position, yaw, tilt, float(rng.uniform(-ROLL_SPREAD_DEG, ROLL_SPREAD_DEG)))
+        pose = pose_aimed_at(aim, altitude, yaw, tilt, float(rng.uniform(-ROLL_SPREAD_DEG, ROLL_SPREAD_DEG)))
         visit = int(rng.integers(0, 1 << 30))
         view = render(world, camera, pose, visit=visit)
         condition = random_condition(rng, 1.0)
@@ -84,16 +79,9 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
                    format_voc(f"{stem}.png", labels, names, camera.image_width, camera.image_height))
         for label in labels:
             instance_counts[label.class_id] += 1
-        per_split[split]["poses"].append(pose)
-        record = {**pose_record(pose), **condition.as_record()}
-        per_split[split]["meta"].append([f"{stem}.png"] + [record[f] for f in META_POSE_FIELDS] + [visit, len(labels)]
-                                        + [record[f] for f in META_CONDITION_FIELDS])
+        side_files.add(split, f"{stem}.png", pose, condition, visit, len(labels))
         progress.advance()
-    for split, data in per_split.items():
-        poses = np.stack(data["poses"]) if data["poses"] else np.zeros((0, 4, 4))
-        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(poses)), poses))
-        write_csv(out / "meta" / f"{split}.csv", ["image"] + META_POSE_FIELDS + ["visit", "labelled_markers"]
-                  + META_CONDITION_FIELDS, data["meta"])
+    side_files.write(out)
     write_camera(out, camera)
     write_markers_csv(out / "markers.csv", world.markers)
     write_yaml(out / "dataset.yaml", {
@@ -112,11 +100,11 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
         "marker_sizes_m": {m.id: m.size_m for m in world.markers},
         "tilts_deg": list(TILTS_DEG),
         "altitudes_m": list(ALTITUDES_M),
-        "split_counts": {s: len(d["poses"]) for s, d in per_split.items()},
+        "split_counts": side_files.split_counts(),
         "instances_per_class": {names[i]: int(c) for i, c in enumerate(instance_counts)},
         "camera_file": "camera.yaml",
         "markers_file": "markers.csv",
-        "poses": {s: f"poses/{s}.txt" for s in per_split},
+        "poses": {s: f"poses/{s}.txt" for s in side_files.poses},
         "world": world_record(world),
         "camera": camera_record(camera),
     }, header="vloc synthetic dataset: UAVLD-like markers (vloc-data generate markers)")

@@ -12,24 +12,21 @@ of ``box_names``), ``poses/{split}.txt`` (TUM camera-to-world, sorted file-name 
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
-from vloc_runtime.formats import Trajectory, write_tum
 
 from vloc_train.data.synth import classes as C
-from vloc_train.data.synth.camera import camera_pose, default_camera
+from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
-from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
+from vloc_train.data.synth.io import BackgroundWriter, write_text, write_yaml
 from vloc_train.data.synth.labels import BOX_NAMES, MIN_VISIBLE, format_yolo_boxes, object_labels
 from vloc_train.data.synth.presets._common import (
-    META_CONDITION_FIELDS,
-    META_POSE_FIELDS,
+    SplitSideFiles,
     camera_record,
     header,
-    pose_record,
+    pose_aimed_at,
     preset_world,
     split_assignment,
     world_record,
@@ -57,21 +54,19 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
     total = settings["images"]
     splits = split_assignment(rng, total)
     progress.start(total, f"segmentation ({size})")
-    per_split: dict[str, dict[str, list]] = {s: {"poses": [], "meta": []} for s in ("train", "val", "test")}
+    side_files = SplitSideFiles("boxes")
     pixel_counts = np.zeros(len(C.CLASS_NAMES), np.int64)
     box_counts = np.zeros(len(BOX_NAMES), np.int64)
     margin = 8.0
     for index in range(total):
         split = splits[index]
-        frame = len(per_split[split]["poses"])
+        frame = side_files.next_frame(split)
         low = rng.random() < LOW_TILT_FRACTION
         tilt = float(rng.uniform(20.0, 30.0) if low else rng.uniform(*TILT_RANGE_DEG))
         altitude = float(rng.uniform(*ALTITUDE_RANGE_M))
         yaw = float(rng.uniform(0, 360))
         aim = rng.uniform(margin, world.extent_m - margin, 2)
-        back = min(altitude / math.tan(math.radians(tilt)), 25.0) if tilt < 89.999 else 0.0
-        position = (aim[0] - back * math.cos(math.radians(yaw)), aim[1] - back * math.sin(math.radians(yaw)), altitude)
-        pose = camera_pose(position, yaw, tilt, float(rng.uniform(-5, 5)))
+        pose = pose_aimed_at(aim, altitude, yaw, tilt, float(rng.uniform(-5, 5)), max_back_m=25.0)
         visit = int(rng.integers(0, 1 << 30))
         view = render(world, camera, pose, visit=visit)
         condition = random_condition(rng, 0.8)
@@ -84,16 +79,9 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
         pixel_counts += np.bincount(view.classes.reshape(-1), minlength=len(C.CLASS_NAMES))[: len(C.CLASS_NAMES)]
         for label in labels:
             box_counts[label.class_id] += 1
-        per_split[split]["poses"].append(pose)
-        record = {**pose_record(pose), **condition.as_record()}
-        per_split[split]["meta"].append([f"{stem}.png"] + [record[f] for f in META_POSE_FIELDS] + [visit, len(labels)]
-                                        + [record[f] for f in META_CONDITION_FIELDS])
+        side_files.add(split, f"{stem}.png", pose, condition, visit, len(labels))
         progress.advance()
-    for split, data in per_split.items():
-        poses = np.stack(data["poses"]) if data["poses"] else np.zeros((0, 4, 4))
-        write_tum(out / "poses" / f"{split}.txt", Trajectory.from_matrices(range(len(poses)), poses))
-        write_csv(out / "meta" / f"{split}.csv", ["image"] + META_POSE_FIELDS + ["visit", "boxes"] + META_CONDITION_FIELDS,
-                  data["meta"])
+    side_files.write(out)
     write_camera(out, camera)
     total_pixels = max(1, int(pixel_counts.sum()))
     write_yaml(out / "dataset.yaml", {
@@ -118,8 +106,8 @@ def _write(out: Path, seed: int, size: str, progress: Progress, writer: Backgrou
         "min_visible_fraction": round(MIN_VISIBLE, 6),
         "class_pixel_fraction": {C.CLASS_NAMES[i]: round(float(c) / total_pixels, 6) for i, c in enumerate(pixel_counts)},
         "box_counts": {BOX_NAMES[i]: int(c) for i, c in enumerate(box_counts)},
-        "split_counts": {s: len(d["poses"]) for s, d in per_split.items()},
-        "poses": {s: f"poses/{s}.txt" for s in per_split},
+        "split_counts": side_files.split_counts(),
+        "poses": {s: f"poses/{s}.txt" for s in side_files.poses},
         "world": world_record(world),
         "camera": camera_record(camera),
     }, header="vloc synthetic dataset: segmentation + depth + boxes (vloc-data generate segmentation)")
