@@ -6,7 +6,7 @@ import copy
 
 import torch
 
-from vloc_train.models.blocks import C2f, C3, SPPF, Conv, GhostConv, count_parameters, fuse_model
+from vloc_train.models.blocks import C3, SPPF, C2f, Conv, GhostConv, count_parameters, fuse_model
 from vloc_train.models.yolov5 import CSPDarknet
 
 

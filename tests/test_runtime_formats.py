@@ -8,7 +8,6 @@ import cv2
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-
 from vloc_runtime.formats import (
     CameraModel,
     FormatError,

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.contrastive import contrastive_loss
 from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs, pr_curve, roc_curve
