@@ -28,7 +28,7 @@ ROWS = [
     ("yolov5s", "- (detection only)", None, "Table I: 55.4 mAP50, 140 FPS, 28.99 MB"),
     ("yolov5n", "- (detection only)", None, "seed 002 Table 4 baseline (1.87M params, 4.5 GFLOPs)"),
 ]
-CAMVID_ROW = ("yolov5s_psp_camvid", "PSPNet (CamVid, seg only)", None, "real data: 101 CamVid val images, split 50/20/30")
+CAMVID_ROW = ("yolov5s_psp_camvid", "PSPNet (CamVid, seg only)", None, "real data: 101 CamVid val images, split 50 train / 20 val / 31 test")
 STANDALONE = "Standalone ResNet-101 rows of the paper: DeepLabV3+ 59.7, PSPNet 68.6, BiSeNetV2 68.4 mIoU."
 
 
