@@ -99,6 +99,39 @@ def _place_image(source: Path, target: Path, copy: bool) -> None:
     os.replace(temporary, target)
 
 
+def _yolo_box(cls: int, x0: float, y0: float, x1: float, y1: float, width: float, height: float) -> list:
+    """A YOLO label row ``[class, cx, cy, w, h]``, normalised by the image size, from pixel corners."""
+    return [cls, (x0 + x1) / 2 / width, (y0 + y1) / 2 / height, (x1 - x0) / width, (y1 - y0) / height]
+
+
+def _write_yolo_image(
+    source: Path,
+    target: Path,
+    rows: list,
+    keypoint_count: int,
+    copy_images: bool,
+    summary: ConversionSummary,
+) -> None:
+    """Place one image at ``target``, write its YOLO label file and count it in ``summary``."""
+    _place_image(source, target, copy_images)
+    write_yolo_labels(
+        label_path_for(target),
+        np.asarray(rows, dtype=np.float64).reshape(len(rows), 5 + 3 * keypoint_count),
+    )
+    summary.add("images")
+    summary.add("objects", len(rows))
+
+
+def _write_yolo_yaml(out_dir: Path, names: Sequence[str], splits: Iterable[str], keypoint_count: int) -> None:
+    """``out_dir/dataset.yaml`` listing ``images/<split>`` per split, with ``kpt_shape`` for keypoints."""
+    write_yolo_dataset_yaml(
+        out_dir / "dataset.yaml",
+        names,
+        {split: f"images/{split}" for split in splits},
+        [keypoint_count, 3] if keypoint_count else None,
+    )
+
+
 # --------------------------------------------------------------------------- YOLO <-> VOC
 def yolo_to_voc(yaml_path: str | os.PathLike, out_dir: str | os.PathLike) -> ConversionSummary:
     """One VOC XML per image under ``out_dir/<split>/`` plus ``classes.txt`` (class order)."""
@@ -192,31 +225,14 @@ def voc_to_yolo(
                     raise FormatError(
                         xml_path, f"class {obj.name!r} is not in the class list {list(names)}", obj.line
                     )
-                box = [
-                    index[obj.name],
-                    (obj.xmin + obj.xmax) / 2 / width,
-                    (obj.ymin + obj.ymax) / 2 / height,
-                    (obj.xmax - obj.xmin) / width,
-                    (obj.ymax - obj.ymin) / height,
-                ]
+                box = _yolo_box(index[obj.name], obj.xmin, obj.ymin, obj.xmax, obj.ymax, width, height)
                 if keypoint_count:
                     points = np.asarray(obj.keypoints, dtype=np.float64).reshape(keypoint_count, 3)
                     box += [v for x, y, vis in points for v in (x / width, y / height, vis)]
                 rows.append(box)
             target = out_dir / "images" / split / image_path.name
-            _place_image(image_path, target, copy_images)
-            write_yolo_labels(
-                label_path_for(target),
-                np.asarray(rows, dtype=np.float64).reshape(len(rows), 5 + 3 * keypoint_count),
-            )
-            summary.add("images")
-            summary.add("objects", len(rows))
-    write_yolo_dataset_yaml(
-        out_dir / "dataset.yaml",
-        names,
-        {split: f"images/{split}" for split in annotations},
-        [keypoint_count, 3] if keypoint_count else None,
-    )
+            _write_yolo_image(image_path, target, rows, keypoint_count, copy_images, summary)
+    _write_yolo_yaml(out_dir, names, annotations, keypoint_count)
     return summary
 
 
@@ -350,13 +366,7 @@ def coco_to_yolo(
                 if x1 <= x0 or y1 <= y0:
                     summary.add("empty boxes skipped")
                     continue
-                row = [
-                    category_index[annotation["category_id"]],
-                    (x0 + x1) / 2 / width,
-                    (y0 + y1) / 2 / height,
-                    (x1 - x0) / width,
-                    (y1 - y0) / height,
-                ]
+                row = _yolo_box(category_index[annotation["category_id"]], x0, y0, x1, y1, width, height)
                 if keypoint_count:
                     points = list(annotation.get("keypoints") or [])
                     points += [0.0] * (3 * keypoint_count - len(points))
@@ -372,19 +382,8 @@ def coco_to_yolo(
             if relative.parts and relative.parts[0] == "..":
                 relative = Path(relative.name)
             target = out_dir / "images" / target_split / relative
-            _place_image(source, target, copy_images)
-            write_yolo_labels(
-                label_path_for(target),
-                np.asarray(rows, dtype=np.float64).reshape(len(rows), 5 + 3 * keypoint_count),
-            )
-            summary.add("images")
-            summary.add("objects", len(rows))
-    write_yolo_dataset_yaml(
-        out_dir / "dataset.yaml",
-        names,
-        {s: f"images/{s}" for s in written_splits},
-        [keypoint_count, 3] if keypoint_count else None,
-    )
+            _write_yolo_image(source, target, rows, keypoint_count, copy_images, summary)
+    _write_yolo_yaml(out_dir, names, written_splits, keypoint_count)
     return summary
 
 
@@ -720,10 +719,7 @@ def dota_to_detection(
         target = out_dir / "images" / split / image_path.name
         _place_image(image_path, target, True)
         if to == "yolo":
-            labels = [
-                [c, (a + b) / 2 / width, (d + e) / 2 / height, (b - a) / width, (e - d) / height]
-                for c, a, d, b, e in rows
-            ]
+            labels = [_yolo_box(c, a, d, b, e, width, height) for c, a, d, b, e in rows]
             write_yolo_labels(
                 label_path_for(target), np.asarray(labels, dtype=np.float64).reshape(len(labels), 5)
             )
