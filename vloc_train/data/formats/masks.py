@@ -24,7 +24,13 @@ from vloc_runtime.formats import atomic_write_bytes, atomic_write_text
 
 from vloc_train.data.formats._common import format_error
 from vloc_train.data.formats.images import decode_image, encode_png
-from vloc_train.data.formats.yolo import SPLITS, list_images, load_yaml_mapping, parse_names, yaml_field_line
+from vloc_train.data.formats.yolo import (
+    list_images,
+    load_yaml_mapping,
+    parse_names,
+    parse_split_sources,
+    yaml_field_line,
+)
 
 SEGMENTATION_KEYS = ("ignore_index", "masks", "palette")
 
@@ -141,23 +147,7 @@ def read_segmentation_dataset(yaml_path: str | os.PathLike) -> SegmentationDatas
             f"field depth_scale: expected a positive number, found {depth_scale!r}",
             yaml_field_line(yaml_path, "depth_scale"),
         )
-    root_text = data.get("path")
-    root = yaml_path.parent if not root_text else Path(str(root_text))
-    if not root.is_absolute():
-        root = (yaml_path.parent / root).resolve()
-    splits: dict[str, list[Path]] = {}
-    for split in SPLITS:
-        value = data.get(split)
-        if value in (None, ""):
-            continue
-        entries = value if isinstance(value, list) else [value]
-        if not all(isinstance(entry, str) for entry in entries):
-            raise format_error(
-                yaml_path,
-                f"field {split}: expected a folder, a .txt list or a list of them",
-                yaml_field_line(yaml_path, split),
-            )
-        splits[split] = [Path(e) if Path(e).is_absolute() else (root / e).resolve() for e in entries]
+    root, splits = parse_split_sources(yaml_path, data, name_bad_entry=False)
     if not splits:
         raise format_error(yaml_path, "no split defined; expected at least one of train, val, test")
     return SegmentationDataset(

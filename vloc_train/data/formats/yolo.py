@@ -164,14 +164,15 @@ class YoloDataset:
         return read_yolo_labels(label_path, self.nc, self.kpt_shape)
 
 
-def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
-    """Parse a YOLO dataset YAML; FormatError naming the field (and line) on bad content."""
-    yaml_path = Path(yaml_path).resolve()
-    data = load_yaml_mapping(yaml_path)
-    if "names" not in data:
-        raise format_error(yaml_path, "missing field names (list of class names or {id: name})")
-    names = parse_names(yaml_path, data["names"], data.get("nc"))
-    kpt_shape = parse_kpt_shape(yaml_path, data.get("kpt_shape"))
+def parse_split_sources(
+    yaml_path: Path, data: dict[str, Any], *, name_bad_entry: bool = True
+) -> tuple[Path, dict[str, list[Path]]]:
+    """The dataset root (field ``path``, relative to the YAML's folder) and the sources of each split given.
+
+    A split is a folder, a ``.txt`` list or a list of them; relative entries are resolved against the
+    root. A non-string entry is a FormatError on that split's field (quoting the entry when
+    ``name_bad_entry``).
+    """
     root_text = data.get("path")
     root = yaml_path.parent if not root_text else Path(str(root_text))
     if not root.is_absolute():
@@ -185,14 +186,27 @@ def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
         sources = []
         for entry in entries:
             if not isinstance(entry, str):
+                found = f", found {entry!r}" if name_bad_entry else ""
                 raise format_error(
                     yaml_path,
-                    f"field {split}: expected a folder, a .txt list or a list of them, found {entry!r}",
+                    f"field {split}: expected a folder, a .txt list or a list of them{found}",
                     yaml_field_line(yaml_path, split),
                 )
             source = Path(entry)
             sources.append(source if source.is_absolute() else (root / source).resolve())
         splits[split] = sources
+    return root, splits
+
+
+def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
+    """Parse a YOLO dataset YAML; FormatError naming the field (and line) on bad content."""
+    yaml_path = Path(yaml_path).resolve()
+    data = load_yaml_mapping(yaml_path)
+    if "names" not in data:
+        raise format_error(yaml_path, "missing field names (list of class names or {id: name})")
+    names = parse_names(yaml_path, data["names"], data.get("nc"))
+    kpt_shape = parse_kpt_shape(yaml_path, data.get("kpt_shape"))
+    root, splits = parse_split_sources(yaml_path, data)
     if not splits and (root / "images").is_dir():
         splits["all"] = [root / "images"]  # a single unsplit set (e.g. an evaluation-only set)
     if not splits:
