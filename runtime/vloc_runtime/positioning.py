@@ -142,6 +142,25 @@ def _line_intersection(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray | N
     return np.array([px + s * ax, py + s * ay])
 
 
+def _fit_line(points: np.ndarray, distance: int) -> np.ndarray:
+    """``cv2.fitLine`` through ``points`` as ``[dx, dy, x0, y0]`` (float64), ``distance`` a ``cv2.DIST_*``."""
+    return cv2.fitLine(points.astype(np.float32), distance, 0, 0.01, 0.01).reshape(4).astype(np.float64)
+
+
+def _side_intersections(lines: Sequence[np.ndarray]) -> np.ndarray | None:
+    """(4, 2) corners of a quadrilateral from its four side lines: corner i lies on sides i - 1 and i.
+
+    None when two neighbouring sides are parallel.
+    """
+    corners = []
+    for index in range(4):
+        point = _line_intersection(lines[index - 1], lines[index])
+        if point is None:
+            return None
+        corners.append(point)
+    return np.asarray(corners)
+
+
 def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
     """The image of a planar square's centre: where its diagonals cross (projective, unlike the box centre)."""
     c = np.asarray(corners, dtype=np.float64)
@@ -304,18 +323,10 @@ def _refine_edges(
         points = edge_points[side_of_row == side]
         if len(points) < 3:
             return None
-        lines.append(
-            cv2.fitLine(points.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01)
-            .reshape(4)
-            .astype(np.float64)
-        )
-    corners = []
-    for index in range(4):
-        point = _line_intersection(lines[index - 1], lines[index])
-        if point is None:
-            return None
-        corners.append(point)
-    corners = np.asarray(corners)
+        lines.append(_fit_line(points, cv2.DIST_HUBER))
+    corners = _side_intersections(lines)
+    if corners is None:
+        return None
     if camera is not None:
         corners = _distort_pixels(corners + offset, camera) - offset
     if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:
@@ -362,18 +373,10 @@ def _fit_sides(contour: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
         if keep.sum() < 3:
             lines.append(np.r_[direction, start])
             continue
-        lines.append(
-            cv2.fitLine(contour[keep].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01)
-            .reshape(4)
-            .astype(np.float64)
-        )
-    corners = []
-    for index in range(4):
-        point = _line_intersection(lines[index - 1], lines[index])
-        if point is None:
-            return None
-        corners.append(point)
-    corners = np.array(corners)
+        lines.append(_fit_line(contour[keep], cv2.DIST_L2))
+    corners = _side_intersections(lines)
+    if corners is None:
+        return None
     if np.max(np.linalg.norm(corners - quad, axis=1)) > 0.25 * np.max(
         np.linalg.norm(quad - quad.mean(axis=0), axis=1)
     ):
