@@ -26,7 +26,7 @@ from vloc_train.data.formats._common import format_error
 from vloc_train.data.formats.images import decode_image, encode_png
 from vloc_train.data.formats.yolo import (
     list_images,
-    load_yaml_mapping,
+    load_dataset_yaml,
     parse_names,
     parse_split_sources,
     yaml_field_line,
@@ -96,11 +96,7 @@ def sibling_path(image_path: str | os.PathLike, folder: str, suffix: str) -> Pat
 
 def read_segmentation_dataset(yaml_path: str | os.PathLike) -> SegmentationDataset:
     """Parse a segmentation dataset YAML; FormatError naming the field (and line) on bad content."""
-    yaml_path = Path(yaml_path).resolve()
-    data = load_yaml_mapping(yaml_path)
-    if "names" not in data:
-        raise format_error(yaml_path, "missing field names (list of class names or {id: name})")
-    names = parse_names(yaml_path, data["names"], data.get("nc"))
+    yaml_path, data, names = load_dataset_yaml(yaml_path)
     ignore_index = data.get("ignore_index")
     if ignore_index is not None and (not isinstance(ignore_index, int) or ignore_index < 0):
         raise format_error(

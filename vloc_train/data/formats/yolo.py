@@ -164,6 +164,15 @@ class YoloDataset:
         return read_yolo_labels(label_path, self.nc, self.kpt_shape)
 
 
+def load_dataset_yaml(yaml_path: str | os.PathLike) -> tuple[Path, dict[str, Any], list[str]]:
+    """The resolved YAML path, its mapping and its class names (field ``names`` is required)."""
+    yaml_path = Path(yaml_path).resolve()
+    data = load_yaml_mapping(yaml_path)
+    if "names" not in data:
+        raise format_error(yaml_path, "missing field names (list of class names or {id: name})")
+    return yaml_path, data, parse_names(yaml_path, data["names"], data.get("nc"))
+
+
 def parse_split_sources(
     yaml_path: Path, data: dict[str, Any], *, name_bad_entry: bool = True
 ) -> tuple[Path, dict[str, list[Path]]]:
@@ -200,11 +209,7 @@ def parse_split_sources(
 
 def read_yolo_dataset(yaml_path: str | os.PathLike) -> YoloDataset:
     """Parse a YOLO dataset YAML; FormatError naming the field (and line) on bad content."""
-    yaml_path = Path(yaml_path).resolve()
-    data = load_yaml_mapping(yaml_path)
-    if "names" not in data:
-        raise format_error(yaml_path, "missing field names (list of class names or {id: name})")
-    names = parse_names(yaml_path, data["names"], data.get("nc"))
+    yaml_path, data, names = load_dataset_yaml(yaml_path)
     kpt_shape = parse_kpt_shape(yaml_path, data.get("kpt_shape"))
     root, splits = parse_split_sources(yaml_path, data)
     if not splits and (root / "images").is_dir():
