@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 
 from vloc_runtime.formats import CameraModel
+from vloc_runtime.images import list_images as list_image_files
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 PATTERNS = ("chessboard", "charuco")
 
 # Sub-pixel corner refinement: stop after 30 iterations or when a corner moves < 0.001 px.
@@ -191,13 +191,7 @@ class CalibrationResult:
 
 def list_images(directory: Path, pattern: str = "*") -> list[Path]:
     """Image files in ``directory`` matching the glob ``pattern``, sorted by name."""
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise CalibrationError(f"{directory}: not a directory of images")
-    images = sorted(p for p in directory.glob(pattern) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CalibrationError(f"{directory}: no images matching {pattern!r} ({', '.join(IMAGE_SUFFIXES)})")
-    return images
+    return list_image_files(directory, pattern, CalibrationError)
 
 
 def calibration_flags(

@@ -23,9 +23,8 @@ from pathlib import Path
 import cv2
 
 from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.images import list_images, progress
 from vloc_runtime.subcommands import CommandError
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -58,11 +57,7 @@ def run(args: argparse.Namespace) -> int:
     from vloc_runtime.detection import Detector, draw_detections
     from vloc_runtime.model import load_onnx
 
-    if not args.images.is_dir():
-        raise CommandError(f"{args.images}: image folder not found")
-    images = sorted(p for p in args.images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CommandError(f"{args.images}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    images = list_images(args.images)
     detector = Detector(load_onnx(args.model, "detect"), conf_threshold=args.conf, iou_threshold=args.iou, soft_nms=True if args.soft_nms else None)
     image_ids = {path.name: index for index, path in enumerate(images, start=1)}
     category_ids = {index: index + 1 for index in range(len(detector.names))}
@@ -75,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     if args.draw is not None:
         args.draw.mkdir(parents=True, exist_ok=True)
     results = []
-    for path in _progress(images):
+    for path in progress(images, "detecting"):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise FormatError(path, "cannot decode image (corrupt or not an image)")
@@ -97,15 +92,3 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(results)} detections on {len(images)} images -> {args.out}", file=sys.stderr)
     return 0
 
-
-def _progress(items: list[Path]):
-    """A progress bar on stderr when rich is installed and there is enough to wait for."""
-    if len(items) < 20:
-        return items
-    try:
-        from rich.console import Console
-        from rich.progress import track
-    except ImportError:
-        return items
-    # stderr: stdout may be carrying the JSON results
-    return track(items, description="detecting", transient=True, console=Console(stderr=True))

@@ -28,19 +28,10 @@ from pathlib import Path
 import cv2
 
 from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.images import list_images
 from vloc_runtime.subcommands import CommandError
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 COLUMNS = ("frame", "image", "best_keyframe", "best_keyframe_image", "distance", "loop")
-
-
-def list_images(directory: Path) -> list[Path]:
-    if not directory.is_dir():
-        raise CommandError(f"{directory}: image folder not found")
-    images = sorted(path for path in directory.iterdir() if path.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CommandError(f"{directory}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    return images
 
 
 def read_frame(path: Path):

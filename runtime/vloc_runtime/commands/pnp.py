@@ -32,7 +32,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from vloc_runtime.calibration import IMAGE_SUFFIXES
 from vloc_runtime.formats import (
     FormatError,
     Trajectory,
@@ -42,6 +41,7 @@ from vloc_runtime.formats import (
     read_trajectory,
     write_tum,
 )
+from vloc_runtime.images import list_images, progress
 from vloc_runtime.positioning import (
     KEYPOINT_MODES,
     STATUSES,
@@ -140,15 +140,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def list_frames(directory: Path) -> list[Path]:
-    if not directory.is_dir():
-        raise CommandError(f"{directory}: not a directory of images")
-    images = sorted(p for p in directory.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CommandError(f"{directory}: no images ({', '.join(IMAGE_SUFFIXES)})")
-    return images
-
-
 def default_meta_path(images: Path) -> Path | None:
     """``<set>/images/<split>`` -> ``<set>/meta/<split>.csv`` (the markers dataset layout)."""
     if images.parent.name == "images":
@@ -224,7 +215,7 @@ def make_detector(model: Path, score_threshold: float | None = None):
 def run(args: argparse.Namespace) -> dict:
     camera = read_camera_yaml(args.camera)
     markers = read_markers_csv(args.markers)
-    images = list_frames(args.images)
+    images = list_images(args.images)
     if args.keypoints == "label-corners" and args.oracle_labels is None:
         raise CommandError(
             "--keypoints label-corners needs --oracle-labels (the label keypoints are the corners)"
@@ -266,7 +257,7 @@ def run(args: argparse.Namespace) -> dict:
 
     estimates: list[PoseEstimate] = []
     started = time.perf_counter()
-    for path in _progress(images, "pnp"):
+    for path in progress(images, "pnp", minimum=1):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise CommandError(f"{path}: not a readable image")
@@ -341,12 +332,3 @@ def _poses_csv(images: list[Path], estimates: list[PoseEstimate], truth: Traject
                 row += [""] * 4
         writer.writerow(row)
     return buffer.getvalue()
-
-
-def _progress(items: list[Path], label: str):
-    """A progress bar on stderr when rich is installed (it is not a runtime dependency)."""
-    try:
-        from rich.progress import track
-    except ImportError:
-        return items
-    return track(items, description=label, console=None, transient=True, disable=not sys.stderr.isatty())

@@ -24,9 +24,8 @@ import cv2
 import numpy as np
 
 from vloc_runtime.formats import FormatError, atomic_write_bytes, atomic_write_text
+from vloc_runtime.images import list_images, progress
 from vloc_runtime.subcommands import CommandError
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,32 +46,17 @@ def _png(image: np.ndarray, path: Path) -> None:
     atomic_write_bytes(path, encoded.tobytes())
 
 
-def _progress(items: list[Path]):
-    if len(items) < 20:
-        return items
-    try:
-        from rich.console import Console
-        from rich.progress import track
-    except ImportError:
-        return items
-    return track(items, description="segmenting", transient=True, console=Console(stderr=True))
-
-
 def run(args: argparse.Namespace) -> int:
     from vloc_runtime.segmentation import Segmenter
 
-    if not args.images.is_dir():
-        raise CommandError(f"{args.images}: image folder not found")
-    images = sorted(p for p in args.images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
-        raise CommandError(f"{args.images}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    images = list_images(args.images)
     segmenter = Segmenter(args.model, conf_threshold=args.conf, iou_threshold=args.iou,
                           soft_nms=None if args.nms is None else args.nms == "soft")
     masks_dir, colour_dir = args.out / "masks", args.out / "colour"
     masks_dir.mkdir(parents=True, exist_ok=True)
     colour_dir.mkdir(parents=True, exist_ok=True)
     boxes: dict[str, list[dict]] = {}
-    for path in _progress(images):
+    for path in progress(images, "segmenting"):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise FormatError(path, "cannot decode image")

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import yaml
 from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.images import IMAGE_SUFFIXES
 
 from vloc_train.data.formats._common import format_error, raise_first
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 SPLITS = ("train", "val", "test")
 # Labels written with 6 decimals round-trip pixel coordinates of images up to ~10k px to 0.01 px.
 COORDINATE_TOLERANCE = 1e-6
