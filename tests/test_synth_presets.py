@@ -251,8 +251,8 @@ def test_concurrent_identical_requests_keep_one_complete_dataset(tiny, tmp_path,
     reference = _hashes(generate("pairs", tmp_path / "reference", seed=0))
     real_writer = pairs.write_dataset
 
-    def slow_writer(staging, seed, size, progress):
-        real_writer(staging, seed, size, progress)
+    def slow_writer(staging, seed, size, progress, writer):
+        real_writer(staging, seed, size, progress, writer)
         # While this process was rendering, another finished first.
         if not out.exists():
             monkeypatch.setattr(pairs, "write_dataset", real_writer)

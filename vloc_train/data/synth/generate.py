@@ -18,6 +18,8 @@ from pathlib import Path
 import yaml
 from vloc_runtime.subcommands import CommandError
 
+from vloc_train.data.synth.io import BackgroundWriter
+
 PRESETS: dict[str, str] = {
     "pairs": "place-recognition pairs CSV at 224x224 (seed 000): positives, hard and easy negatives",
     "markers": "UAVLD-like marker detection + keypoints (seed 002): YOLO pose, VOC, camera, markers.csv, poses",
@@ -68,9 +70,11 @@ def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "sm
     os.umask(umask)
     os.chmod(staging, 0o777 & ~umask)  # mkdtemp's 0700 would make the dataset private
     module = importlib.import_module(f"vloc_train.data.synth.presets.{preset}")
-    writer: Callable[..., None] = module.write_dataset
+    write_dataset: Callable[..., None] = module.write_dataset
     try:
-        writer(staging, int(seed), size, progress or Progress())
+        # One background PNG writer per dataset; leaving the block waits for every pending file.
+        with BackgroundWriter() as writer:
+            write_dataset(staging, int(seed), size, progress or Progress(), writer)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

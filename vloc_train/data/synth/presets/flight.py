@@ -56,12 +56,7 @@ def _pass_condition(time_of_day: str, frame_seed: int) -> Condition:
                      noise_seed=frame_seed)
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
-    with BackgroundWriter() as writer:
-        _write(out, seed, size, progress, writer)
-
-
-def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])

@@ -44,12 +44,7 @@ AIM_SPREAD_M = 1.8
 ROLL_SPREAD_DEG = 3.0
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
-    with BackgroundWriter() as writer:
-        _write(out, seed, size, progress, writer)
-
-
-def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     world = preset_world(seed)
     camera = default_camera()
     rng = np.random.default_rng(np.random.SeedSequence([seed, 2000]))

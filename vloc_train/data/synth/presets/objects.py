@@ -44,12 +44,7 @@ POSITION_JITTER_M = 0.5
 YAW_JITTER_DEG = 10.0
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
-    with BackgroundWriter() as writer:
-        _write(out, seed, size, progress, writer)
-
-
-def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera()

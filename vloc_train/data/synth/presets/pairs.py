@@ -122,12 +122,7 @@ class _PlaceSampler:
                      float(rng.uniform(0, 360)), float(rng.uniform(*TILT_RANGE_DEG)))
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
-    with BackgroundWriter() as writer:
-        _write(out, seed, size, progress, writer)
-
-
-def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     world = preset_world(seed)
     camera = default_camera(IMAGE_SIZE, IMAGE_SIZE, horizontal_fov_deg=60.0)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 1000]))

@@ -41,12 +41,7 @@ ALTITUDE_RANGE_M = (6.0, 25.0)
 DEPTH_SCALE = 1000
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress) -> None:
-    with BackgroundWriter() as writer:
-        _write(out, seed, size, progress, writer)
-
-
-def _write(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
     settings = SETTINGS[size]
     world = preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])
