@@ -15,6 +15,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from vloc_runtime.images import image_to_tensor
 from vloc_runtime.model import OnnxModel, load_onnx
 from vloc_runtime.subcommands import CommandError
 
@@ -23,13 +24,7 @@ DISTANCES = ("euclidean", "l2_euclidean", "cosine")
 
 def prepare_image(image_bgr: np.ndarray, input_size: tuple[int, int]) -> np.ndarray:
     """BGR uint8 (H, W, 3) -> RGB float32 (3, h, w) in [0, 1], resized with area interpolation."""
-    if image_bgr.ndim == 2:
-        image_bgr = cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
-    height, width = input_size
-    if image_bgr.shape[:2] != (height, width):
-        image_bgr = cv2.resize(image_bgr, (width, height), interpolation=cv2.INTER_AREA)
-    rgb = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)
-    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+    return image_to_tensor(image_bgr, input_size, cv2.INTER_AREA)
 
 
 def embedding_distance(query: np.ndarray, keys: np.ndarray, distance: str = "euclidean") -> np.ndarray:

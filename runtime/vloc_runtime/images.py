@@ -7,6 +7,9 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
+import cv2
+import numpy as np
+
 from vloc_runtime.subcommands import CommandError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -36,3 +39,14 @@ def progress(items: Sequence[Item], description: str, minimum: int = 20) -> Iter
     except ImportError:
         return items
     return track(items, description=description, transient=True, console=Console(stderr=True))
+
+
+def image_to_tensor(image_bgr: np.ndarray, input_size: tuple[int, int], interpolation: int) -> np.ndarray:
+    """BGR (or grey) uint8 (H, W[, 3]) -> RGB float32 (3, h, w) in [0, 1], resized to ``input_size`` (h, w)."""
+    if image_bgr.ndim == 2:
+        image_bgr = cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
+    height, width = input_size
+    if image_bgr.shape[:2] != (height, width):
+        image_bgr = cv2.resize(image_bgr, (width, height), interpolation=interpolation)
+    rgb = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from vloc_runtime.detection import batched_nms
+from vloc_runtime.images import image_to_tensor
 from vloc_runtime.model import OnnxModel, load_onnx
 from vloc_runtime.subcommands import CommandError
 
@@ -29,13 +30,7 @@ def prepare_segmentation_image(image_bgr: np.ndarray, input_size: tuple[int, int
 
     The training datamodule calls this very function, so training and runtime see the same tensors.
     """
-    if image_bgr.ndim == 2:
-        image_bgr = cv2.cvtColor(image_bgr, cv2.COLOR_GRAY2BGR)
-    height, width = input_size
-    if image_bgr.shape[:2] != (height, width):
-        image_bgr = cv2.resize(image_bgr, (width, height), interpolation=cv2.INTER_LINEAR)
-    rgb = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)
-    return np.ascontiguousarray(rgb.transpose(2, 0, 1), dtype=np.float32) / np.float32(255.0)
+    return image_to_tensor(image_bgr, input_size, cv2.INTER_LINEAR)
 
 
 def colour_mask(class_ids: np.ndarray, palette: list[list[int]], ignore_index: int | None = 255) -> np.ndarray:
