@@ -2,6 +2,10 @@
 
 Every variant is a constructor argument (so a Hydra config): ``head`` (detect | gdetect),
 ``structure`` (full | trim), ``scale`` (n | s), ``box_loss`` (ciou, giou, diou, wiou_v1..3).
+``architecture`` (default ``yolov8``) swaps in the seed 002 Table 4 baselines (``yolov3_tiny``,
+``yolov5``, ``yolov6``, ``yolov7_tiny``; :mod:`vloc_train.models.detectors`), trained, evaluated
+and exported through the same code; anchor-based heads use the YOLOv5 loss (gains ``box_gain``,
+``obj_gain``, ``cls_gain``), YOLOv6 the task-aligned one.
 
 Optimisation follows ultralytics / seed 002: SGD (Nesterov) in three parameter groups
 (weights with weight decay; BatchNorm weights and all biases without), linear decay from
@@ -31,7 +35,6 @@ from vloc_runtime.subcommands import CommandError
 
 from vloc_train.data.detection_datamodule import round_image_size
 from vloc_train.lit.base import VlocModule
-from vloc_train.losses.detection import DetectionLoss
 from vloc_train.losses.iou import wiou_momentum
 from vloc_train.metrics.detection import (
     DetectionResult,
@@ -41,7 +44,13 @@ from vloc_train.metrics.detection import (
 )
 from vloc_train.models.blocks import fuse_model
 from vloc_train.models.box_ops import postprocess_predictions
-from vloc_train.models.yolov8 import DecodedDetector, build_yolov8
+from vloc_train.models.detectors import (
+    build_detection_loss,
+    build_detector,
+    check_options,
+    describe_architecture,
+)
+from vloc_train.models.yolov8 import DecodedDetector
 
 log = logging.getLogger(__name__)
 
@@ -84,14 +93,17 @@ class DetectionModule(VlocModule):
         soft_nms: bool = False,
         soft_nms_sigma: float = 0.5,
         channels_last: bool = True,
+        architecture: str = "yolov8",
+        obj_gain: float = 1.0,
     ):
         super().__init__()
         self.save_hyperparameters()
         # Same rule as the datamodule: round up to a multiple of the largest stride, with a warning.
         self.hparams.imgsz = round_image_size(imgsz)
-        self.model = build_yolov8(num_classes, scale, head, structure, reg_max, trim_heads)
-        self.criterion = DetectionLoss(
-            num_classes, self.model.strides, reg_max, box_loss, box_gain, cls_gain, dfl_gain,
+        check_options(architecture, scale, head, structure, trim_heads, reg_max, box_loss)
+        self.model = build_detector(architecture, num_classes, scale, head, structure, reg_max, trim_heads)
+        self.criterion = build_detection_loss(
+            architecture, self.model, num_classes, reg_max, box_loss, box_gain, cls_gain, dfl_gain, obj_gain,
             wiou_alpha=wiou_alpha, wiou_delta=wiou_delta, wiou_momentum=wiou_momentum or 0.01,
         )  # fmt: skip
         if channels_last:
@@ -195,7 +207,7 @@ class DetectionModule(VlocModule):
         total, parts = self.criterion(self.model(self._layout(images)), targets)
         size = images.shape[0]
         self.log("train/loss", total / size, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
-        self.log_dict({"train/box_loss": parts[0], "train/cls_loss": parts[1], "train/dfl_loss": parts[2]}, on_step=False, on_epoch=True, batch_size=size)
+        self.log_dict({f"train/{name}": part for name, part in zip(self.criterion.part_names, parts)}, on_step=False, on_epoch=True, batch_size=size)
         return total
 
     # ------------------------------------------------------------------ evaluation
@@ -279,7 +291,7 @@ class DetectionModule(VlocModule):
             "soft_nms_sigma": json.dumps(hp.soft_nms_sigma),
             "letterbox": "centred, aspect kept, pad 114",
             "letterbox_pad": "114",
-            "architecture": json.dumps({"family": "yolov8", "scale": hp.scale, "head": hp.head, "structure": hp.structure, "trim_heads": hp.trim_heads, "box_loss": hp.box_loss}),
+            "architecture": json.dumps(describe_architecture(hp.get("architecture", "yolov8"), hp.scale, hp.head, hp.structure, hp.trim_heads, hp.reg_max, hp.box_loss)),
         }
 
     def tensorboard_samples(self, batch) -> dict[str, torch.Tensor]:

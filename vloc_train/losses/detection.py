@@ -89,7 +89,13 @@ class TaskAlignedAssigner(nn.Module):
 
 
 class DetectionLoss(nn.Module):
-    """YOLOv8 loss over the head's raw maps. Returns (total * batch, detached [box, cls, dfl])."""
+    """YOLOv8 loss over the head's raw maps. Returns (total * batch, detached [box, cls, dfl]).
+
+    ``reg_max = 0`` is the head that predicts the four ltrb distances directly (YOLOv6 v3.0 N):
+    the maps carry 4 box channels instead of 4 x reg_max DFL logits and the DFL term is zero.
+    """
+
+    part_names = ("box_loss", "cls_loss", "dfl_loss")
 
     def __init__(
         self,
@@ -109,6 +115,7 @@ class DetectionLoss(nn.Module):
     ):
         super().__init__()
         self.num_classes, self.strides, self.reg_max = num_classes, tuple(strides), reg_max
+        self.box_channels = 4 * reg_max if reg_max else 4
         self.box_gain, self.cls_gain, self.dfl_gain = box_gain, cls_gain, dfl_gain
         self.box_loss = build_box_loss(box_loss, alpha=wiou_alpha, delta=wiou_delta, momentum=wiou_momentum)
         self.assigner = TaskAlignedAssigner(topk, num_classes, assigner_alpha, assigner_beta)
@@ -146,9 +153,9 @@ class DetectionLoss(nn.Module):
     def forward(self, raw: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         batch = raw[0].shape[0]
         device, dtype = raw[0].device, raw[0].dtype
-        flat = torch.cat([x.reshape(batch, 4 * self.reg_max + self.num_classes, -1) for x in raw], 2)
-        box_logits, class_logits = flat.split((4 * self.reg_max, self.num_classes), 1)
-        box_logits = box_logits.permute(0, 2, 1).contiguous()  # (B, A, 4 * reg_max)
+        flat = torch.cat([x.reshape(batch, self.box_channels + self.num_classes, -1) for x in raw], 2)
+        box_logits, class_logits = flat.split((self.box_channels, self.num_classes), 1)
+        box_logits = box_logits.permute(0, 2, 1).contiguous()  # (B, A, 4 * reg_max), or (B, A, 4) distances
         class_logits = class_logits.permute(0, 2, 1).contiguous()  # (B, A, C)
 
         image_size = torch.tensor(raw[0].shape[2:], device=device, dtype=dtype) * self.strides[0]  # (h, w)
@@ -158,8 +165,11 @@ class DetectionLoss(nn.Module):
         gt_labels, gt_boxes = gt[..., :1], gt[..., 1:]
         gt_mask = gt_boxes.sum(-1, keepdim=True) > 0
 
-        probabilities = box_logits.view(batch, -1, 4, self.reg_max).softmax(-1)
-        distances = (probabilities * torch.arange(self.reg_max, device=device, dtype=dtype)).sum(-1)
+        if self.reg_max:
+            probabilities = box_logits.view(batch, -1, 4, self.reg_max).softmax(-1)
+            distances = (probabilities * torch.arange(self.reg_max, device=device, dtype=dtype)).sum(-1)
+        else:
+            distances = box_logits  # ltrb in grid units, predicted directly
         pred_boxes = distances_to_boxes(distances, anchor_points)  # grid units
 
         target_boxes, target_scores, foreground = self.assigner(
@@ -176,7 +186,8 @@ class DetectionLoss(nn.Module):
             weight = target_scores.sum(-1)[foreground].unsqueeze(-1)
             per_box = self.box_loss(pred_boxes[foreground], target_boxes[foreground]).unsqueeze(-1)
             loss_box = (per_box * weight).sum() / target_scores_sum
-            target_distances = boxes_to_distances(anchor_points, target_boxes, self.reg_max - 1 - 0.01)
-            loss_dfl = (self.dfl(box_logits[foreground], target_distances[foreground]) * weight).sum() / target_scores_sum
+            if self.reg_max:
+                target_distances = boxes_to_distances(anchor_points, target_boxes, self.reg_max - 1 - 0.01)
+                loss_dfl = (self.dfl(box_logits[foreground], target_distances[foreground]) * weight).sum() / target_scores_sum
         parts = torch.stack((loss_box * self.box_gain, loss_cls * self.cls_gain, loss_dfl * self.dfl_gain))
         return parts.sum() * batch, parts.detach()

@@ -114,3 +114,26 @@ class YoloV5DetectionLoss(nn.Module):
             targets[target_index, 0].long(), anchor_index, cell_y, cell_x, box_target,
             targets[target_index, 1].long(), anchor_wh[anchor_index],
         )
+
+
+class AnchorDetectionLoss(nn.Module):
+    """:class:`YoloV5DetectionLoss` with the detection family's loss interface (``DetectionModule``).
+
+    ``forward(maps, targets)`` takes the raw maps of an
+    :class:`~vloc_train.models.yolov5.AnchorDetectHead` and the (M, 6) normalised targets, takes the
+    input size from the first map and its stride, and returns (total x batch, detached parts) with
+    parts = box, obj, cls (``part_names``).
+    """
+
+    part_names = ("box_loss", "obj_loss", "cls_loss")
+
+    def __init__(self, num_classes: int, anchors: torch.Tensor, strides: tuple[int, ...], box_loss: str = "ciou",
+                 box_gain: float = 0.05, obj_gain: float = 1.0, cls_gain: float = 0.5, anchor_threshold: float = 4.0):
+        super().__init__()
+        self.strides = tuple(int(stride) for stride in strides)
+        self.loss = YoloV5DetectionLoss(num_classes, anchors, self.strides, box_loss, box_gain, obj_gain, cls_gain, anchor_threshold)
+
+    def forward(self, maps: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        height, width = maps[0].shape[2:4]
+        total, parts = self.loss(maps, targets, (int(height) * self.strides[0], int(width) * self.strides[0]))
+        return total, torch.stack((parts["box"], parts["obj"], parts["cls"]))

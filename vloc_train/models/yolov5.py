@@ -199,3 +199,52 @@ class YoloV5(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor] | torch.Tensor:
         return self.detect(self.features(x)[1])
+
+
+class AnchorDetectHead(YoloV5Detect):
+    """The anchor-based head with the detection family's interface (YOLOv3-tiny, YOLOv5, YOLOv7-tiny).
+
+    ``forward`` always returns the raw maps (N, anchors, H, W, 5 + nc) per level, in training
+    and eval alike (the loss and the decoding both start from them); ``decode`` turns them into
+    the family's export format (N, 4 + nc, A): cx, cy, w, h in input pixels, then the class
+    scores multiplied by the objectness, so the runtime's anchor-free post-processing serves
+    anchor-based networks unchanged.
+    """
+
+    def forward(self, features: list[torch.Tensor] | tuple[torch.Tensor, ...]) -> list[torch.Tensor]:
+        return self.raw_maps(features)
+
+    def decode(self, maps: list[torch.Tensor]) -> torch.Tensor:
+        decoded = super().decode(maps)  # (N, A, 5 + nc): xywh, objectness, class scores
+        scores = decoded[..., 5:] * decoded[..., 4:5]
+        return torch.cat((decoded[..., :4], scores), dim=-1).transpose(1, 2)
+
+
+class YoloV5Detector(nn.Module):
+    """YOLOv5 (v6.0) as a member of the detection family (``DetectionModule(architecture="yolov5")``).
+
+    Same backbone, neck and head weights as :class:`YoloV5` (1,872,157 parameters for scale n
+    at nc = 80), with the family's interface: ``forward`` gives the raw maps, ``head.decode``
+    the (N, 4 + nc, A) predictions, ``strides`` the levels' strides.
+    """
+
+    def __init__(self, num_classes: int = 80, scale: str = "n", in_channels: int = 3,
+                 anchors: tuple[tuple[float, ...], ...] = YOLOV5_ANCHORS):
+        super().__init__()
+        self.backbone = CSPDarknet(scale, in_channels)
+        self.neck = YoloV5PAN(scale)
+        self.head = AnchorDetectHead(num_classes, self.neck.out_channels, anchors, YOLOV5_STRIDES)
+        self.strides = YOLOV5_STRIDES
+
+    def forward_features(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Backbone stages at strides 4/8/16/32 and the neck outputs P3, P4, P5."""
+        stages = self.backbone.forward_stages(x)
+        p3, p4, p5 = self.neck(*stages[1:])
+        return {"stride4": stages[0], "stride8": stages[1], "stride16": stages[2], "stride32": stages[3], "p3": p3, "p4": p4, "p5": p5}
+
+    def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        features = self.forward_features(x)
+        return self.head([features["p3"], features["p4"], features["p5"]])
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head.decode(self.forward(x))
