@@ -107,6 +107,16 @@ def test_optimizer_groups_keep_weight_decay_off_bn_and_biases():
     assert all(p.ndim == 1 for p in groups["bias"]["params"]) and optimizer.defaults["nesterov"]
 
 
+def test_adamw_option_keeps_the_groups_and_warms_beta1_like_momentum():
+    module = DetectionModule(num_classes=3, imgsz=128, optimizer="adamw", lr0=0.001, momentum=0.9, warmup_momentum=0.8)
+    optimizer = module.configure_optimizers()
+    assert isinstance(optimizer, torch.optim.AdamW)
+    assert [group["group"] for group in optimizer.param_groups] == ["weights", "bn", "bias"]
+    assert optimizer.param_groups[0]["betas"] == (0.9, 0.999) and optimizer.param_groups[1]["weight_decay"] == 0
+    with pytest.raises(CommandError, match="model.optimizer must be 'sgd' or 'adamw'"):
+        DetectionModule(num_classes=3, imgsz=128, optimizer="lion")
+
+
 def test_one_fit_epoch_with_warmup_schedule_and_metrics(toy, tmp_path):
     import lightning as L
 

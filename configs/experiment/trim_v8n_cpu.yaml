@@ -1,6 +1,6 @@
 # @package _global_
-# "TrimYOLOv8n" (seed 002 Table 6) sized for a 2-core CPU: imgsz 320, 30 epochs or 20 minutes of
-# training, whichever comes first, on the small synthetic marker set. Otherwise as experiment=trim_v8n.
+# "TrimYOLOv8n" (seed 002 Table 6) sized for a 2-core CPU: imgsz 320, 30 epochs (a fixed epoch budget, so
+# the same seed gives the same metrics however loaded the machine) on the small synthetic marker set. Otherwise as experiment=trim_v8n.
 #   vloc-train experiment=trim_v8n_cpu
 #   vloc-train -m experiment=yolov8n_cpu,wiou_v8n_cpu,gdetect_v8n_cpu,trim_v8n_cpu,lightv8n_cpu
 defaults:
@@ -14,7 +14,8 @@ data:
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
-  close_mosaic: 5
+  # mosaic off for the last 8 epochs: the test images are not mosaics
+  close_mosaic: 8
   generate_size: small
   dataset_yaml: ${paths.data_dir}/markers_small/dataset.yaml
 
@@ -28,5 +29,4 @@ callbacks:
 
 trainer:
   max_epochs: 30
-  max_time: "00:00:20:00"
   num_sanity_val_steps: 0

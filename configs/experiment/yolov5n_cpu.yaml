@@ -27,5 +27,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 20
+  max_epochs: 60
   num_sanity_val_steps: 0

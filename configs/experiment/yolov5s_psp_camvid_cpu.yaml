@@ -25,5 +25,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 10
+  max_epochs: 30
   num_sanity_val_steps: 0

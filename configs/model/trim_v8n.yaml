@@ -20,7 +20,8 @@ wiou_momentum: null
 box_gain: 7.5
 cls_gain: 0.5
 dfl_gain: 1.5
-# SGD (Nesterov), seed 002 / ultralytics defaults
+# sgd (Nesterov; seed 002 / ultralytics defaults) | adamw (beta1 = momentum)
+optimizer: sgd
 lr0: 0.01
 lrf: 0.01
 momentum: 0.937

@@ -93,6 +93,7 @@ class DetectionModule(VlocModule):
         soft_nms: bool = False,
         soft_nms_sigma: float = 0.5,
         channels_last: bool = True,
+        optimizer: str = "sgd",
         architecture: str = "yolov8",
         obj_gain: float = 1.0,
     ):
@@ -110,6 +111,8 @@ class DetectionModule(VlocModule):
             # NHWC lets oneDNN (CPU) and cuDNN (AMP) pick faster convolution kernels; measured
             # about 1.5x on a training step of YOLOv8n on 2 CPU cores.
             self.model.to(memory_format=torch.channels_last)
+        if optimizer not in ("sgd", "adamw"):
+            raise CommandError(f"model.optimizer must be 'sgd' or 'adamw', got {optimizer!r}")
         self.class_names = list(class_names) if class_names else [str(i) for i in range(num_classes)]
         if len(self.class_names) != num_classes:
             raise CommandError(f"model.class_names has {len(self.class_names)} names but num_classes is {num_classes}")
@@ -154,15 +157,15 @@ class DetectionModule(VlocModule):
                 else:
                     decay.append(parameter)
         hp = self.hparams
-        optimizer = torch.optim.SGD(
-            [
-                {"params": decay, "weight_decay": hp.weight_decay, "group": "weights"},
-                {"params": no_decay, "weight_decay": 0.0, "group": "bn"},
-                {"params": biases, "weight_decay": 0.0, "group": "bias"},
-            ],
-            lr=hp.lr0, momentum=hp.momentum, nesterov=True,
-        )  # fmt: skip
-        return optimizer
+        groups = [
+            {"params": decay, "weight_decay": hp.weight_decay, "group": "weights"},
+            {"params": no_decay, "weight_decay": 0.0, "group": "bn"},
+            {"params": biases, "weight_decay": 0.0, "group": "bias"},
+        ]
+        if hp.optimizer == "adamw":
+            # momentum plays beta1, as in ultralytics' AdamW choice for short schedules
+            return torch.optim.AdamW(groups, lr=hp.lr0, betas=(hp.momentum, 0.999))
+        return torch.optim.SGD(groups, lr=hp.lr0, momentum=hp.momentum, nesterov=True)
 
     def lr_factor(self, epoch: float) -> float:
         """Linear decay from 1 to lrf over max_epochs."""
@@ -192,10 +195,14 @@ class DetectionModule(VlocModule):
                 if step < warmup_steps:
                     start = hp.warmup_bias_lr if group.get("group") == "bias" else 0.0
                     group["lr"] = float(np.interp(step, [0, warmup_steps], [start, target]))
-                    group["momentum"] = float(np.interp(step, [0, warmup_steps], [hp.warmup_momentum, hp.momentum]))
+                    momentum = float(np.interp(step, [0, warmup_steps], [hp.warmup_momentum, hp.momentum]))
                 else:
                     group["lr"] = target
-                    group["momentum"] = hp.momentum
+                    momentum = hp.momentum
+                if "betas" in group:
+                    group["betas"] = (momentum, group["betas"][1])
+                else:
+                    group["momentum"] = momentum
 
     def configure_gradient_clipping(self, optimizer, gradient_clip_val=None, gradient_clip_algorithm=None) -> None:
         clip = gradient_clip_val if gradient_clip_val is not None else self.hparams.gradient_clip_norm
