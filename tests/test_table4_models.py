@@ -316,3 +316,46 @@ def test_runtime_detections_equal_training_predictions_for_an_anchor_head(tmp_pa
                 taken[column] = True
         compared += len(found)
     assert compared > 0  # the test compared real detections
+
+
+def test_table4_script_keeps_untrained_rows(tmp_path):
+    import importlib.util
+
+    from vloc_train.run.spine import CONFIG_DIR
+
+    spec = importlib.util.spec_from_file_location(
+        "table4_baselines", CONFIG_DIR.parent / "scripts" / "table4_baselines.py"
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "metrics.json").write_text(
+        json.dumps({"experiment": "yolov6n_cpu", "test/map50": 0.5, "test/map50_95": 0.25, "params": 1})
+    )
+    timing = {"latency_ms_pre": 1.0, "latency_ms_infer": 10.0, "latency_ms_post": 1.0, "fps": 83.3}
+    bench_row = {
+        "model": "yolov7_tiny",
+        "imgsz": [320, 320],
+        "params": 6_000_000,
+        "params_fused": 5_990_000,
+        "gflops": 3.4,
+        "size_mb": 24.0,
+    }
+    (tmp_path / "bench.json").write_text(
+        json.dumps({"rows": [{**bench_row, "torch": timing, "onnxruntime": timing}]})
+    )
+    out = tmp_path / "table4.md"
+    assert script.main([str(run), "--bench", str(tmp_path / "bench.json"), "--out", str(out)]) == 0
+    lines = {
+        line.split(" | ")[0].lstrip("| "): line
+        for line in out.read_text().splitlines()
+        if line.startswith("| Y") or line.startswith("| L")
+    }
+    assert set(lines) == {"YOLOv3-tiny", "YOLOv5n", "YOLOv6n", "YOLOv7-tiny", "YOLOv8n", "Lightv8n"}
+    assert "0.500" in lines["YOLOv6n"] and "not trained" not in lines["YOLOv6n"]
+    assert (
+        "not trained" in lines["YOLOv7-tiny"]
+        and "6.00" in lines["YOLOv7-tiny"]
+        and "83.3" in lines["YOLOv7-tiny"]
+    )

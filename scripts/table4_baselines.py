@@ -1,0 +1,175 @@
+#!/usr/bin/env python
+"""Gather the detector comparison (seed 002, Table 4) into one Markdown table, the paper's figures beside ours.
+
+Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder, run
+folders, or the files themselves) and, optionally, a ``vloc-bench`` ``bench.json`` for params,
+GFLOPs, size and FPS. Rows are matched by experiment name (``yolov6n`` and ``yolov6n_cpu`` are
+both the YOLOv6n row); when a row ran several times the newest run is used. A row with no run
+stays in the table with "not trained" in its metric cells.
+
+    vloc-train -m experiment=yolov3_tiny_cpu,yolov5n_markers_cpu,yolov6n_cpu,yolov7_tiny_cpu,yolov8n_cpu,lightv8n_cpu
+    vloc-bench bench.models=[yolov3_tiny,yolov5n_markers,yolov6n,yolov7_tiny,yolov8n,lightv8n] bench.imgsz=[320,640]
+    python scripts/table4_baselines.py multirun/2026-12-14/ --bench outputs/bench/<time>/bench.json --bench-imgsz 640 --out table4.md
+
+The paper's Table 4 values of P, R, mAP and FPS are not in the text we have; its column gives the
+official size of each network (REFERENCE.md: params and GFLOPs at 640, nc = 80) and what the text
+states. Ours are at the markers set's nc = 13.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROWS = [
+    ("yolov3_tiny", "YOLOv3-tiny"),
+    ("yolov5n_markers", "YOLOv5n"),
+    ("yolov6n", "YOLOv6n"),
+    ("yolov7_tiny", "YOLOv7-tiny"),
+    ("yolov8n", "YOLOv8n"),
+    ("lightv8n", "Lightv8n"),
+]
+# Official sizes at nc = 80, 640 x 640 (REFERENCE.md; Lightv8n from the paper's -72 % / -41 % on YOLOv8n).
+PAPER = {
+    "yolov3_tiny": "8.85M, 13.2 GFLOPs",
+    "yolov5n_markers": "1.87M, 4.5 GFLOPs",
+    "yolov6n": "4.7M, 11.4 GFLOPs",
+    "yolov7_tiny": "6.2M, 13.8 GFLOPs",
+    "yolov8n": "3.2M, 8.7 GFLOPs",
+    "lightv8n": "-72 % params, -41 % FLOPs vs YOLOv8n, 1.9 MB; best on every metric, 186 FPS (V100), "
+    "+66 FPS over the fastest baseline, -53 % params vs the smallest, 2 MB under the smallest",
+}
+NOT_TRAINED = "not trained"
+
+
+def find_metrics(paths: list[Path]) -> dict[str, dict]:
+    """Newest metrics.json per Table 4 row."""
+    names = dict(ROWS)
+    labels = {label: key for key, label in ROWS}
+    found: dict[str, tuple[float, dict]] = {}
+    for path in paths:
+        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
+        if not files:
+            print(f"warning: no metrics.json under {path}", file=sys.stderr)
+        for file in files:
+            metrics = json.loads(file.read_text())
+            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
+            if name not in names:  # fall back on the row label the experiment puts in its tags
+                name = next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
+            if not name:
+                continue
+            stamp = file.stat().st_mtime
+            if name not in found or stamp > found[name][0]:
+                found[name] = (stamp, {**metrics, "_file": str(file)})
+    return {name: metrics for name, (_, metrics) in found.items()}
+
+
+def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
+    if path is None:
+        return {}
+    rows: dict[str, dict] = {}
+    for row in json.loads(path.read_text()).get("rows", []):
+        if imgsz is None or int(row["imgsz"][0]) == imgsz:
+            rows.setdefault(row["model"], row)
+    return rows
+
+
+def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) -> tuple[str, list[dict]]:
+    header = (
+        "| model | P | R | mAP50 | mAP50-95 | Params (M) | Params fused (M) | GFLOPs | Size fp32 (MB) | ORT infer (ms) | FPS (ORT CPU) "
+        "| paper / official (nc 80) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+    )
+    lines, records = [], []
+    for name, label in ROWS:
+        run = metrics.get(name)
+        cost = bench.get(name, {})
+        ort = cost.get("onnxruntime") or {}
+        record = {
+            "model": label,
+            "experiment": name,
+            **{
+                key: (run or {}).get(f"{stage}/{key}") for key in ("precision", "recall", "map50", "map50_95")
+            },
+            "params": cost.get("params", (run or {}).get("params")),
+            "params_fused": cost.get("params_fused"),
+            "gflops": cost.get("gflops", (run or {}).get("gflops")),
+            "size_mb": cost.get("size_mb"),
+            "infer_ms": ort.get("latency_ms_infer"),
+            "fps": ort.get("fps"),
+            "trained": run is not None,
+            "run": (run or {}).get("_file"),
+        }
+        records.append(record)
+
+        def cell(key: str, digits: int = 3, scale: float = 1.0, record: dict = record) -> str:
+            value = record[key]
+            if key in ("precision", "recall", "map50", "map50_95") and not record["trained"]:
+                return NOT_TRAINED
+            return f"{value / scale:.{digits}f}" if isinstance(value, int | float) else "-"
+
+        lines.append(
+            f"| {label} | {cell('precision')} | {cell('recall')} | {cell('map50')} | {cell('map50_95')} | "
+            f"{cell('params', 2, 1e6)} | {cell('params_fused', 2, 1e6)} | {cell('gflops', 2)} | {cell('size_mb', 1)} | "
+            f"{cell('infer_ms', 1)} | {cell('fps', 1)} | {PAPER[name]} |"
+        )
+    return header + "\n".join(lines) + "\n", records
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("\n\n", 1)[1],
+    )
+    parser.add_argument(
+        "runs",
+        nargs="*",
+        type=Path,
+        help="multirun / run folders or metrics.json files (none: cost columns only)",
+    )
+    parser.add_argument(
+        "--bench", type=Path, default=None, help="bench.json from vloc-bench (params, GFLOPs, size, FPS)"
+    )
+    parser.add_argument(
+        "--bench-imgsz",
+        type=int,
+        default=None,
+        help="use the bench rows at this input size (default: first per model)",
+    )
+    parser.add_argument(
+        "--stage",
+        choices=("test", "val"),
+        default="test",
+        help="which split's metrics to show (default test)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="write the Markdown table here (default: stdout)"
+    )
+    parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    args = parser.parse_args(argv)
+    if not args.runs and args.bench is None:
+        parser.error("give run folders, --bench, or both")
+    metrics = find_metrics(args.runs)
+    table, records = build_table(metrics, bench_rows(args.bench, args.bench_imgsz), args.stage)
+    note = (
+        f"\n{args.stage} split, nc = 13 (markers). Params unfused (RepVGG branches and BatchNorm separate), fused as deployed; "
+        "GFLOPs of the fused network at the bench size; FPS = 1000 / (pre + infer + post) with onnxruntime on CPU. "
+        "Paper column: official sizes at nc = 80 and seed 002's statements (V100 GPU, UAVLD).\n"
+    )
+    text = "# Table 4 (seed 002 detector comparison), reproduced\n\n" + table + note
+    if args.out:
+        args.out.write_text(text)
+    else:
+        print(text)
+    if args.json:
+        args.json.write_text(json.dumps(records, indent=2) + "\n")
+    missing = [label for name, label in ROWS if name not in metrics]
+    if missing:
+        print(f"note: not trained (no metrics.json found): {', '.join(missing)}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
