@@ -15,7 +15,8 @@ translate: 0.1
 hsv_h: 0.015
 hsv_s: 0.7
 hsv_v: 0.4
-fliplr: 0.5
+# Markers are chiral: a mirrored marker is another pattern, so no horizontal flips by default.
+fliplr: 0.0
 flipud: 0.0
 cache: false
 validate: true

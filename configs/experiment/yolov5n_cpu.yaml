@@ -27,5 +27,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 60
+  max_epochs: 40
   num_sanity_val_steps: 0

@@ -1,6 +1,6 @@
 # @package _global_
 # Seed 003 Table II row yolov5s_bisenetv2 sized for a 2-core CPU: synthetic segmentation set (small,
-# 120 images 320x240) at 128x160, AdamW, 60 epochs (about 9 minutes for PSPNet on 2 idle cores), faster BatchNorm statistics.
+# 120 images 320x240) at 128x160, AdamW, 40 epochs (about 6 minutes for PSPNet on 2 idle cores), faster BatchNorm statistics.
 #   vloc-train experiment=yolov5s_bisenetv2_cpu
 defaults:
   - override /task: segment
@@ -25,5 +25,5 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  max_epochs: 60
+  max_epochs: 40
   num_sanity_val_steps: 0
