@@ -9,7 +9,7 @@ LeakyReLU(0.1).
 
 Left out on purpose: the training graph's ``IDetect`` adds learned implicit vectors
 (ImplicitA before, ImplicitM after each output convolution) which the deploy graph folds into
-that convolution; we train the deploy head directly (about 2k parameters fewer at nc = 80, no
+that convolution; we train the deploy head directly (1,661 parameters fewer at nc = 80, no
 change at inference). Layer numbers in comments follow the reference graph (0-77).
 """
 
