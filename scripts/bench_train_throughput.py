@@ -36,7 +36,9 @@ def measure(data: Path, model_name: str, imgsz: int, batch: int, steps: int, war
     datamodule = DetectionDataModule(str(data), imgsz=imgsz, batch_size=batch, num_workers=workers, cache=cache, validate=False)
     datamodule.setup("fit")
     config = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "model" / f"{model_name}.yaml").read_text())
-    architecture = {key: config[key] for key in ("scale", "head", "structure", "box_loss")}
+    # The Table 4 model configs inherit the rest from yolov8n.yaml (Hydra defaults), so take what each file sets.
+    keys = ("architecture", "scale", "head", "structure", "reg_max", "box_loss")
+    architecture = {key: config[key] for key in keys if key in config}
     module = DetectionModule(num_classes=datamodule.num_classes, imgsz=imgsz, **architecture)
     module.train()
     optimizer = torch.optim.SGD(module.parameters(), lr=0.001, momentum=0.9, nesterov=True)
