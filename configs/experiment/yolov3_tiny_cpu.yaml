@@ -1,5 +1,5 @@
 # @package _global_
-# "YOLOv3-tiny" (seed 002 Table 4) sized for a 2-core CPU, as experiment=yolov8n_cpu: imgsz 320, 30 epochs
+# "YOLOv3-tiny" (seed 002 Table 4) sized for a 2-core CPU, as experiment=yolov8n_cpu: imgsz 320, 24 epochs
 # (a fixed epoch budget, so the same seed gives the same metrics however loaded the machine) on the
 # small synthetic marker set. Otherwise as experiment=yolov3_tiny.
 #   vloc-train experiment=yolov3_tiny_cpu
@@ -15,8 +15,8 @@ data:
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
-  # mosaic off for the last 8 epochs: the test images are not mosaics
-  close_mosaic: 8
+  # mosaic off for the last 6 epochs: the test images are not mosaics
+  close_mosaic: 6
   generate_size: small
   dataset_yaml: ${paths.data_dir}/markers_small/dataset.yaml
 
@@ -29,5 +29,5 @@ callbacks:
     warmup_steps: 200
 
 trainer:
-  max_epochs: 30
+  max_epochs: 24
   num_sanity_val_steps: 0
