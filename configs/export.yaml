@@ -1,5 +1,6 @@
 # vloc-export: write the network of a checkpoint to ONNX and verify it with onnxruntime.
 #   vloc-export ckpt_path=outputs/.../checkpoints/best.ckpt [export.out=model.onnx] [export.opset=17]
+#   vloc-export ckpt_path=... export.imgsz=[256,320]    # rectangular input for a 4:3 camera (480x640 frames)
 defaults:
   - paths: default
   - hydra: default
@@ -12,6 +13,9 @@ export:
   # Output file; default: <run>/<experiment>.onnx next to the checkpoint's run directory.
   out: null
   opset: 17
+  # Network input size: one int (square) or [height, width], each a multiple of the model's
+  # largest stride (32 for YOLOv8n, 16 for the trimmed Lightv8n); null: the training imgsz, square.
+  imgsz: null
   # Random inputs compared between PyTorch and onnxruntime after export.
   verify_batches: 3
   verify_batch_size: 2

@@ -1,7 +1,9 @@
-"""``vloc-export ckpt_path=P [export.out=F.onnx] [export.opset=17]``: checkpoint -> verified ONNX file.
+"""``vloc-export ckpt_path=P [export.out=F.onnx] [export.opset=17] [export.imgsz=[H,W]]``: checkpoint -> verified ONNX file.
 
 Rebuilds the module from the checkpoint (class, hyperparameters and weights are in it),
-exports ``export_model()`` with a dynamic batch axis and the vloc metadata, then runs
+exports ``export_model()`` with a dynamic batch axis and the vloc metadata (at
+``export.imgsz``: one int or [height, width], multiples of the largest stride; default
+the training size, square), then runs
 onnxruntime against PyTorch on fresh random inputs and prints the max abs difference.
 Fails (exit 2) when that difference exceeds ``export.tolerance``.
 """
@@ -16,7 +18,7 @@ import hydra
 from omegaconf import DictConfig
 from vloc_runtime.subcommands import CommandError
 
-from vloc_train.export.onnx_export import export_onnx, verify_onnx
+from vloc_train.export.onnx_export import export_onnx, max_stride, parse_image_size, verify_onnx
 from vloc_train.lit.base import load_module_from_checkpoint, read_checkpoint
 from vloc_train.run import errors, provenance, spine
 
@@ -40,9 +42,10 @@ def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -
         "checkpoint": str(ckpt_path), "config_hash": provenance.config_hash(run_config), "git_sha": provenance.git_sha(),
         "experiment": experiment, "epoch": str(checkpoint.get("epoch", "")), "global_step": str(checkpoint.get("global_step", "")),
     }  # fmt: skip
-    result = export_onnx(module, target, opset=int(settings.opset), exported_from=exported_from)
+    image_size = parse_image_size(settings.get("imgsz"), max_stride(module))
+    result = export_onnx(module, target, opset=int(settings.opset), exported_from=exported_from, image_size=image_size)
     max_abs_diff = verify_onnx(module, result.path, batches=int(settings.verify_batches), batch_size=int(settings.verify_batch_size))
-    print(f"exported {result.path} ({result.path.stat().st_size / 1e6:.2f} MB, task {module.task}); "
+    print(f"exported {result.path} ({result.path.stat().st_size / 1e6:.2f} MB, task {module.task}, input {result.metadata['input_size']}); "
           f"onnxruntime vs PyTorch max abs diff {max_abs_diff:.3e}")  # fmt: skip
     if max_abs_diff > float(settings.tolerance):
         raise CommandError(f"{result.path}: onnxruntime differs from PyTorch by {max_abs_diff:.3e} > tolerance {settings.tolerance}")

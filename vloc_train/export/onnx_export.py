@@ -12,6 +12,7 @@ import copy
 import io
 import json
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from vloc_train.lit.base import VlocModule
 MIN_OPSET = 17
 INPUT_NAME = "images"
 DEFAULT_INPUT_FORMAT = {"layout": "NCHW", "channels": "RGB", "range": "0-1"}
+DEFAULT_MAX_STRIDE = 32  # the YOLO-family backbones' deepest feature map; modules without "strides" metadata
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,39 @@ def _export_network(module: VlocModule, image_size: tuple[int, int] | None = Non
     if image_size is not None:
         example = torch.rand((1, example.shape[1], int(image_size[0]), int(image_size[1])), dtype=example.dtype)
     return network, example
+
+
+def max_stride(module: VlocModule) -> int:
+    """The largest stride of the module's network (its ``strides`` export metadata), else 32."""
+    strides = module.export_metadata().get("strides")
+    if isinstance(strides, str):
+        strides = json.loads(strides)
+    return int(max(strides)) if strides else DEFAULT_MAX_STRIDE
+
+
+def parse_image_size(value: Any, stride: int, field: str = "export.imgsz") -> tuple[int, int] | None:
+    """``value`` = None, one int (square) or [height, width] -> (h, w); each a positive multiple of ``stride``.
+
+    Raises CommandError naming ``field`` otherwise (the exported graph has a fixed spatial
+    size, and the network's feature maps must tile it exactly).
+    """
+    if value is None:
+        return None
+    if isinstance(value, str) and value.strip().lower() in ("", "null", "none"):
+        return None
+    items = list(value) if isinstance(value, Sequence) and not isinstance(value, str) else [value]
+    if len(items) == 1:
+        items = items * 2
+    try:
+        size = tuple(int(item) for item in items)
+    except (TypeError, ValueError):
+        size = ()
+    if len(size) != 2 or any(str(item).strip() != str(number) for item, number in zip(items, size)):
+        raise CommandError(f"{field} must be one int or [height, width], got {value!r}")
+    bad = [number for number in size if number <= 0 or number % stride]
+    if bad:
+        raise CommandError(f"{field} {list(size)}: {bad[0]} is not a positive multiple of the network's largest stride {stride}")
+    return size
 
 
 def build_metadata(module: VlocModule, example: torch.Tensor, exported_from: dict[str, str]) -> dict[str, str]:

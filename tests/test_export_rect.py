@@ -1,0 +1,133 @@
+"""Rectangular ("rect") detector exports: export.imgsz = [height, width], runtime parity with H != W."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+from detection_toy import make_toy_yolo_dataset
+from omegaconf import OmegaConf
+from spine_run import inprocess
+from test_runtime_detect import CONF, confident_random_module
+from vloc_runtime.detection import Detector, box_iou, letterbox, unletterbox_boxes
+from vloc_runtime.model import load_onnx
+from vloc_runtime.subcommands import CommandError
+
+from vloc_train.cli import export as export_cli
+from vloc_train.export.onnx_export import export_onnx, max_stride, parse_image_size, verify_onnx
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    # 96 x 128 images: the 3:4 shape of a 480 x 640 camera frame, at a fifth of its size.
+    return make_toy_yolo_dataset(tmp_path_factory.mktemp("toy"), {"val": 4})
+
+
+def training_side_detections(module, image_bgr: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """What the training code predicts for the image letterboxed to ``size`` (h, w): (K, 6) in original pixels."""
+    padded, info = letterbox(image_bgr, size)
+    tensor = torch.from_numpy(np.ascontiguousarray(padded[:, :, ::-1].transpose(2, 0, 1))).float()[None] / 255.0
+    with torch.no_grad():
+        found = module.predict_images(tensor, conf_threshold=CONF)[0].numpy().astype(np.float64)
+    found[:, :4] = unletterbox_boxes(found[:, :4], info)
+    return found
+
+
+@pytest.mark.parametrize(
+    "structure, head, size",
+    [("full", "detect", (96, 128)), ("trim", "gdetect", (96, 128)), ("trim", "gdetect", (128, 96))],
+)
+def test_rect_export_gives_the_training_side_detections(tmp_path, toy, structure, head, size):
+    """(96, 128) fills a 96 x 128 image exactly (no padding); (128, 96) pads it top and bottom."""
+    module = confident_random_module(structure, head)
+    path = export_onnx(module, tmp_path / "rect.onnx", image_size=size).path
+    model = load_onnx(path, "detect")
+    assert model.input_size == size and model.session.get_inputs()[0].shape[2:] == list(size)
+    assert verify_onnx(module, path, batches=1, batch_size=2) < 0.05
+    detector = Detector(model)
+    compared = 0
+    for image_path in sorted((toy.parent / "images" / "val").glob("*.png")):
+        image = cv2.imread(str(image_path))
+        reference = training_side_detections(module, image, size)
+        found = detector(image)
+        assert len(found) == len(reference)
+        if not len(found):
+            continue
+        assert found.boxes_xyxy[:, [0, 2]].max() <= image.shape[1] and found.boxes_xyxy[:, [1, 3]].max() <= image.shape[0]
+        ious = box_iou(found.boxes_xyxy, reference[:, :4])
+        ious[found.class_ids[:, None] != reference[None, :, 5].astype(np.int64)] = -1
+        taken = np.zeros(len(reference), bool)
+        for row in np.argsort(-found.scores, kind="stable"):
+            column = int(np.argmax(np.where(taken, -1, ious[row])))
+            assert ious[row, column] >= 0.99, "a runtime detection has no training-side twin"
+            assert abs(found.scores[row] - reference[column, 4]) < 1e-4
+            taken[column] = True
+        compared += len(found)
+    assert compared > 0
+
+
+def test_rect_boxes_are_in_original_pixels(tmp_path):
+    """A box the network puts at known input pixels comes back at the right original pixels, for H != W."""
+    module = confident_random_module("trim", "gdetect")
+    detector = Detector(load_onnx(export_onnx(module, tmp_path / "rect.onnx", image_size=(128, 96)).path, "detect"))
+    image = np.zeros((96, 128, 3), np.uint8)
+    _, info = detector.preprocess(image)
+    assert (info.scale, info.pad_x, info.pad_y) == (0.75, 0.0, 28.0)  # 96 x 128 -> 72 x 96, padded to 128 x 96
+    predictions = np.zeros((1, 7, 1), np.float32)
+    predictions[0, :4, 0] = [48.0, 64.0, 24.0, 12.0]  # cx, cy, w, h in the 96-wide, 128-high input
+    predictions[0, 5, 0] = 0.9
+    found = detector.postprocess([predictions], info)
+    np.testing.assert_allclose(found.boxes_xyxy[0], [(36 - 0) / 0.75, (58 - 28) / 0.75, (60 - 0) / 0.75, (70 - 28) / 0.75])
+    assert found.class_ids.tolist() == [1]
+
+
+def test_parse_image_size():
+    assert parse_image_size(None, 32) is None
+    assert parse_image_size(320, 32) == (320, 320)
+    assert parse_image_size([256, 320], 32) == (256, 320)
+    assert parse_image_size(OmegaConf.create({"s": [480, 640]}).s, 32) == (480, 640)
+    assert parse_image_size([240, 320], 16) == (240, 320)
+    with pytest.raises(CommandError, match=r"export.imgsz \[240, 320\]: 240 is not a positive multiple of the network's largest stride 32"):
+        parse_image_size([240, 320], 32)
+    with pytest.raises(CommandError, match="export.imgsz must be one int or"):
+        parse_image_size([256, 320, 3], 32)
+    with pytest.raises(CommandError, match="export.imgsz must be one int or"):
+        parse_image_size("big", 32)
+    with pytest.raises(CommandError, match="not a positive multiple"):
+        parse_image_size(0, 32)
+
+
+def test_max_stride_comes_from_the_network():
+    assert max_stride(confident_random_module("full", "detect")) == 32
+    assert max_stride(confident_random_module("trim", "gdetect")) == 16
+
+
+def detect_checkpoint(path: Path) -> Path:
+    module = confident_random_module("trim", "gdetect")
+    checkpoint = {"state_dict": module.state_dict(), "hyper_parameters": dict(module.hparams), "epoch": 0, "global_step": 0}
+    module.on_save_checkpoint(checkpoint)
+    torch.save(checkpoint, path)
+    return path
+
+
+def test_vloc_export_imgsz(tmp_path):
+    checkpoint = detect_checkpoint(tmp_path / "detect.ckpt")
+    loose = "export.tolerance=0.05"  # random boxes reach hundreds of pixels; float32 rounding is ~1e-4 of that
+    square = tmp_path / "square.onnx"
+    code, _, stderr = inprocess(export_cli.main, [f"ckpt_path={checkpoint}", f"export.out={square}", loose], tmp_path)
+    assert code == 0, stderr[-2000:]
+    assert load_onnx(square, "detect").input_size == (128, 128)  # default: the training imgsz, square
+    rect = tmp_path / "rect.onnx"
+    code, _, stderr = inprocess(export_cli.main, [f"ckpt_path={checkpoint}", f"export.out={rect}", "export.imgsz=[96,128]", loose], tmp_path)
+    assert code == 0, stderr[-2000:]
+    model = load_onnx(rect, "detect")
+    assert model.input_size == (96, 128) and json.loads(model.raw_metadata["input_size"]) == [96, 128]
+    code, _, stderr = inprocess(export_cli.main, [f"ckpt_path={checkpoint}", f"export.out={tmp_path / 'bad.onnx'}", "export.imgsz=[100,128]"], tmp_path)
+    assert code == 2 and "export.imgsz [100, 128]: 100 is not a positive multiple of the network's largest stride 16" in stderr
+    assert not (tmp_path / "bad.onnx").exists()
