@@ -145,3 +145,65 @@ def test_ram_cache_gives_the_same_samples(toy):
     for index in (0, 5):
         a, b = cached.datasets["train"][index], plain.datasets["train"][index]
         assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+
+
+# Training samples of the toy set pinned when the augmentation moved from this datamodule into
+# vloc_train.data.augment.DetectAugment (sha256 of the image tensor, targets and the meta's boxes
+# and class ids, first 16 hex digits): every reported result was trained on exactly these. If one changes, the training
+# samples changed; re-pin only on purpose. Keys: (settings, mosaic on, epoch, index).
+STRONG = dict(mosaic=0.5, fliplr=0.5, flipud=0.5, random_scale=0.9, translate=0.3, hsv_h=0.1, hsv_s=0.9, hsv_v=0.9, seed=5)
+PINNED = {
+    ("default", True, 0, 0): "04374811ab3e5d5a",
+    ("default", True, 1, 3): "64da22af775e5893",
+    ("default", False, 0, 5): "f9bc2ea7e54e1a71",
+    ("strong", True, 0, 1): "c2f478dd8340de95",
+    ("strong", True, 1, 6): "2a17368ab929f2f1",
+    ("strong", False, 1, 2): "46005b119a9fb9d0",
+}
+
+
+def _digest(*arrays) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    for array in arrays:
+        digest.update(np.ascontiguousarray(array).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def test_training_samples_are_the_pinned_ones(toy):
+    for settings, kwargs in (("default", {}), ("strong", STRONG)):
+        datamodule = DetectionDataModule(str(toy), imgsz=128, num_workers=0, validate=False, **kwargs)
+        datamodule.setup("fit")
+        dataset = datamodule.datasets["train"]
+        for (name, mosaic_on, epoch, index), expected in PINNED.items():
+            if name == settings:
+                dataset.set_epoch(epoch, mosaic_on)
+                image, targets, meta = dataset[index]
+                assert meta["boxes_xyxy"].dtype == np.float64 and meta["class_ids"].dtype == np.int64
+                assert _digest(image, targets, meta["boxes_xyxy"], meta["class_ids"]) == expected, (name, mosaic_on, epoch, index)
+
+
+def test_training_samples_are_detect_augment_of_the_resized_images(toy):
+    """The datamodule's sample is DetectAugment, with the datamodule's arguments, on the images
+    resized to imgsz, drawn from sample_rng(seed, epoch, index)."""
+    import cv2
+
+    from vloc_train.data.augment import DetectAugment, sample_rng
+    from vloc_train.data.formats.yolo import read_yolo_dataset
+
+    datamodule = DetectionDataModule(str(toy), imgsz=128, num_workers=0, validate=False, **STRONG)
+    datamodule.setup("fit")
+    dataset = datamodule.datasets["train"]
+    yolo = read_yolo_dataset(toy)
+    paths = yolo.images("train")
+    images = [cv2.imread(str(path)) for path in paths]  # 96 x 128: the longer side is already imgsz
+    labels = [yolo.labels(path) for path in paths]
+    augment = DetectAugment(**{key: STRONG[key] for key in STRONG if key != "seed"})
+    for mosaic_on, epoch, index in ((True, 0, 0), (True, 3, 4), (False, 1, 7)):
+        dataset.set_epoch(epoch, mosaic_on)
+        image, targets, meta = dataset[index]
+        out, classes, boxes, _ = augment(index, len(paths), lambda i: (images[i], labels[i]), 128, sample_rng(5, epoch, index), mosaic_on)
+        assert torch.equal(image, torch.from_numpy(out[:, :, ::-1].transpose(2, 0, 1).copy()).float() / 255)
+        assert np.array_equal(meta["boxes_xyxy"], boxes) and np.array_equal(meta["class_ids"], classes)
+        assert np.array_equal(targets[:, 0].numpy(), classes.astype(np.float32))

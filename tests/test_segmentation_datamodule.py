@@ -115,3 +115,50 @@ def test_missing_dataset_and_bad_size_are_explained(tmp_path: Path) -> None:
         SegmentationDataModule(str(tmp_path / "nothing")).setup("fit")
     with pytest.raises(ValueError, match="multiples of 32"):
         SegmentationDataModule(str(tmp_path), image_size=[60, 96])
+
+
+# Training samples of the toy set pinned when the augmentation moved from this datamodule into
+# vloc_train.data.augment.SegmentAugment (sha256 of image, mask and boxes, first 16 hex digits):
+# every reported result was trained on exactly these; re-pin only on purpose.
+PINNED = {
+    (3, True, 0, 0): "d7a0901e1c96bf88",  # (seed, with_masks, epoch, index)
+    (3, True, 1, 4): "690138e2b8656060",
+    (1, False, 0, 2): "d50f7e3b373e548b",
+}
+
+
+def test_training_samples_are_the_pinned_ones(tmp_path: Path) -> None:
+    import hashlib
+
+    make_dataset(tmp_path)
+    for (seed, with_masks, epoch, index), expected in PINNED.items():
+        datamodule = SegmentationDataModule(str(tmp_path), image_size=[64, 96], validate=False, seed=seed, with_masks=with_masks)
+        datamodule.setup("fit")
+        datamodule.set_epoch(epoch)
+        sample = datamodule.samples["train"][index]
+        digest = hashlib.sha256()
+        for key in ("image", "mask", "boxes"):
+            digest.update(sample[key].numpy().tobytes())
+        assert digest.hexdigest()[:16] == expected, (seed, with_masks, epoch, index)
+
+
+def test_training_samples_are_segment_augment_of_the_loaded_ones(tmp_path: Path) -> None:
+    from vloc_runtime.segmentation import prepare_segmentation_image
+
+    from vloc_train.data.augment import SegmentAugment, sample_rng
+
+    make_dataset(tmp_path)
+    settings = {"fliplr": 0.3, "flipud": 0.7, "contrast": [0.5, 1.5], "brightness": [-40.0, 10.0]}
+    augmented = SegmentationDataModule(str(tmp_path), image_size=[64, 96], validate=False, seed=2, augment=settings)
+    plain = SegmentationDataModule(str(tmp_path), image_size=[64, 96], validate=False, seed=2, augment=False)
+    augmented.setup("fit")
+    plain.setup("fit")
+    augment = SegmentAugment(**settings)
+    for epoch, index in ((0, 0), (2, 5), (7, 3)):
+        augmented.set_epoch(epoch)
+        image, mask, boxes = plain.samples["train"]._load(index)
+        image, mask, boxes = augment(image, mask, boxes, sample_rng(2, epoch, index))
+        sample = augmented.samples["train"][index]
+        assert torch.equal(sample["image"], torch.from_numpy(prepare_segmentation_image(image, (64, 96))))
+        assert torch.equal(sample["mask"], torch.from_numpy(mask.astype(np.int64)))
+        assert torch.equal(sample["boxes"], torch.from_numpy(boxes))

@@ -1,21 +1,21 @@
-# Detection / marker keypoints: HSV + one random affine applied to image, boxes and keypoints
-# alike. Mosaic is vloc_train.data.augment.mosaic, applied by the datamodule (mosaic_p there).
-# Flips default to 0 because markers are chiral; set fliplr/flipud (and flip_idx for
-# left/right keypoints) for object sets such as DOTA.
+# Detection training augmentation: vloc_train.data.augment.DetectAugment, what the detection
+# datamodule runs on every training sample (in this order, drawn from (seed, epoch, index)):
+# mosaic of four images on a 2S x 2S canvas with probability `mosaic` (off for the datamodule's
+# last close_mosaic epochs), one random zoom 1 +- random_scale and translation +- translate x S
+# into S x S (boxes cut to slivers are dropped), HSV gains 1 +- (hsv_h, hsv_s, hsv_v), then
+# horizontal / vertical flips with probability fliplr / flipud.
+# configs/data/markers.yaml takes its values from this file (data.mosaic: ${augment.mosaic}, ...),
+# so editing it, or overriding augment.fliplr=0.5 (or data.fliplr=0.5), changes detection training.
+# These are the markers set's values: ultralytics' defaults, except no flips because markers are
+# chiral (a mirrored marker is another pattern); enable fliplr for object sets. DetectAugment's
+# other arguments, flip_idx (pose keypoints) and fill (114, the letterbox grey), are not
+# datamodule settings: training uses their defaults.
 _target_: vloc_train.data.augment.DetectAugment
-hue_shift: 3.0
-sat_shift: 40.0
-val_shift: 30.0
-hsv_p: 0.8
-degrees: 0.0
+mosaic: 1.0
+random_scale: 0.5  # ultralytics: scale
 translate: 0.1
-scale: 0.5
-shear: 0.0
+hsv_h: 0.015
+hsv_s: 0.7
+hsv_v: 0.4
 fliplr: 0.0
 flipud: 0.0
-flip_idx: null
-min_visibility: 0.35
-min_size: 2.0
-fill: 114
-blur_p: 0.0
-seed: null

@@ -1,15 +1,12 @@
-# Segmentation: random scale-crop, flips and colour jitter; masks and depth use nearest
-# interpolation so every output value is one of the input's class ids (or ignore_index).
+# Segmentation training augmentation: vloc_train.data.augment.SegmentAugment, what the
+# segmentation datamodule runs on every training sample (drawn from (seed, epoch, index)):
+# a horizontal flip with probability fliplr, a vertical one with flipud (masks and YOLO boxes
+# follow; an aerial view has no preferred left/right or up/down), then image * gain + bias with
+# gain uniform in `contrast` and bias uniform in `brightness` (grey levels), clipped to 0..255.
+# configs/data/segmentation.yaml (and camvid.yaml through it) passes these values as data.augment,
+# so editing this file or overriding augment.flipud=0.0 changes segmentation training.
 _target_: vloc_train.data.augment.SegmentAugment
-size: [256, 256]
-crop_scale: [0.25, 1.0]
-crop_ratio: [0.75, 1.333]
 fliplr: 0.5
 flipud: 0.5
-jitter_p: 0.8
-brightness: 0.3
-contrast: 0.3
-saturation: 0.3
-hue: 0.02
-box_min_visibility: 0.35  # multi-task sets: boxes follow the crop and flips
-seed: null
+contrast: [0.75, 1.25]
+brightness: [-20.0, 20.0]

@@ -1,29 +1,27 @@
 """Training augmentation for the three tasks, configurable from Hydra (``configs/augment/``).
 
-- :class:`PairAugment` (place-recognition pairs, seed 000): random resized crop and
-  Gaussian blur, plus colour jitter; each image of a pair gets its own draw.
-- :class:`DetectAugment` (YOLO boxes and pose keypoints): HSV shifts (albumentations) and
-  one random affine (scale, translation, rotation, shear, flips) applied to the image,
-  the boxes and the keypoints with the same matrix. The geometry is done here with
-  ``cv2.warpAffine`` rather than by albumentations because albumentations maps keypoints
-  with mixed pixel conventions (``W - 1 - x`` for flips, ``x * s`` for scaling), which
-  shifts marker corners by up to half a pixel relative to the warped image; PnP
-  positioning is trained on those corners. :func:`mosaic` is the four-image mosaic.
-- :class:`SegmentAugment`: random scale-crop, flips and colour jitter (albumentations);
-  masks (and depth) use nearest-neighbour interpolation so class ids stay class ids.
+One implementation per task, and the datamodules call it, so what is here is what training does:
 
-Labels are YOLO rows ``cls cx cy w h [x y v]*K`` normalised to [0, 1]; internally
-coordinates are continuous pixels with the origin at the image's top-left corner.
-Every augmenter draws from its own generator: seeded with ``seed`` (plus the DataLoader
-worker id) or, without a seed, from ``torch.initial_seed()``, which Lightning's
-``seed_everything(workers=True)`` makes distinct per worker and reproducible.
+- :class:`PairAugment` (place-recognition pairs, seed 000; the pairs datamodule): random
+  resized crop and Gaussian blur, plus colour jitter; each image of a pair gets its own draw.
+- :class:`DetectAugment` (the detection datamodule, ultralytics-style): mosaic of four images
+  on a 2S x 2S canvas, one random scale + translation into S x S that drops boxes cut to
+  slivers, HSV gains through lookup tables, flips; pose keypoints can ride along.
+- :class:`SegmentAugment` (the segmentation datamodule): flips (masks and YOLO boxes follow)
+  and brightness/contrast jitter on the image.
+
+:class:`DetectAugment` and :class:`SegmentAugment` draw everything from the generator they are
+given, which the datamodules make with :func:`sample_rng` from (seed, epoch, index), so a sample
+is the same whatever the worker, the batch order or a resume. :class:`PairAugment` owns its
+stream: seeded with ``seed`` (plus the DataLoader worker id) or, without a seed, from
+``torch.initial_seed()``, which Lightning's ``seed_everything(workers=True)`` makes distinct per
+worker and reproducible.
 """
 
 from __future__ import annotations
 
-import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 # albumentations otherwise looks for a newer release on the network at import time.
@@ -32,6 +30,7 @@ os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 import albumentations as A  # noqa: E402
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
+from vloc_runtime.detection import PAD_VALUE  # noqa: E402
 
 
 def _generator(seed: int | None) -> np.random.Generator:
@@ -119,388 +118,264 @@ class PairAugment(_Seeded):
         return self(image_a), self(image_b)
 
 
+# --------------------------------------------------------------------------- per-sample draws
+def sample_rng(seed: int, epoch: int, index: int) -> np.random.Generator:
+    """The generator one training sample draws all its augmentation from: a function of (seed, epoch, index)."""
+    return np.random.default_rng([int(seed), int(epoch), int(index)])
+
+
 # --------------------------------------------------------------------------- detection
-def yolo_to_pixels(
-    labels: np.ndarray, width: int, height: int, kpt_shape: Sequence[int] | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(classes (N,), boxes (N, 4) as x0 y0 x1 y1 px, keypoints (N, K, D) px) from YOLO rows."""
-    count, dim = (int(kpt_shape[0]), int(kpt_shape[1])) if kpt_shape else (0, 2)
-    labels = np.asarray(labels, dtype=np.float64).reshape(len(labels), 5 + count * dim)
-    classes = labels[:, 0].copy()
-    cx, cy, w, h = (labels[:, 1] * width, labels[:, 2] * height, labels[:, 3] * width, labels[:, 4] * height)
-    boxes = np.stack([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2], axis=1)
-    keypoints = labels[:, 5 : 5 + count * dim].reshape(len(labels), count, dim).copy()
-    keypoints[..., 0] *= width
-    keypoints[..., 1] *= height
-    return classes, boxes, keypoints
+def yolo_boxes(rows: np.ndarray, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """(classes (N,) int64, boxes (N, 4) x0 y0 x1 y1 px) from YOLO rows ``cls cx cy w h ...`` normalised to [0, 1]."""
+    classes = rows[:, 0].astype(np.int64)
+    cx, cy, w, h = rows[:, 1] * width, rows[:, 2] * height, rows[:, 3] * width, rows[:, 4] * height
+    return classes, np.stack((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), 1).reshape(-1, 4)
 
 
-def pixels_to_yolo(
-    classes: np.ndarray, boxes: np.ndarray, keypoints: np.ndarray, width: int, height: int
-) -> np.ndarray:
-    """Inverse of :func:`yolo_to_pixels` (float32 rows)."""
-    cx = (boxes[:, 0] + boxes[:, 2]) / 2 / width
-    cy = (boxes[:, 1] + boxes[:, 3]) / 2 / height
-    w = (boxes[:, 2] - boxes[:, 0]) / width
-    h = (boxes[:, 3] - boxes[:, 1]) / height
-    points = keypoints.copy()
-    if points.size:
-        points[..., 0] /= width
-        points[..., 1] /= height
-    rows = np.concatenate(
-        [
-            np.stack([classes, cx, cy, w, h], axis=1),
-            points.reshape(len(classes), points.shape[1] * points.shape[2]),
-        ],
-        axis=1,
-    )
-    return rows.astype(np.float32)
+def yolo_keypoints(
+    rows: np.ndarray, width: float, height: float, kpt_shape: Sequence[int] | None
+) -> np.ndarray | None:
+    """Keypoints (N, K, D) in pixels (x, y[, visibility]) from YOLO pose rows; None without ``kpt_shape``."""
+    if kpt_shape is None:
+        return None
+    count, dim = int(kpt_shape[0]), int(kpt_shape[1])
+    points = np.asarray(rows, dtype=np.float64)[:, 5 : 5 + count * dim].reshape(len(rows), count, dim).copy()
+    points[..., 0] *= width
+    points[..., 1] *= height
+    return points
 
 
-def filter_and_clip(
-    classes: np.ndarray,
-    boxes: np.ndarray,
-    keypoints: np.ndarray,
-    width: int,
-    height: int,
-    min_visibility: float,
-    min_size: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Clip boxes to the image, drop those mostly outside or tiny, un-label keypoints outside.
-
-    A keypoint outside the image gets visibility 0 and coordinates (0, 0), as the YOLO
-    pose format expects; without a visibility column it is clipped to the border.
-    """
-    area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-    clipped = boxes.copy()
-    clipped[:, [0, 2]] = clipped[:, [0, 2]].clip(0, width)
-    clipped[:, [1, 3]] = clipped[:, [1, 3]].clip(0, height)
-    clipped_w, clipped_h = clipped[:, 2] - clipped[:, 0], clipped[:, 3] - clipped[:, 1]
-    keep = (
-        (clipped_w >= min_size)
-        & (clipped_h >= min_size)
-        & (clipped_w * clipped_h >= min_visibility * np.maximum(area, 1e-12))
-    )
-    classes, clipped, keypoints = classes[keep], clipped[keep], keypoints[keep].copy()
-    if keypoints.size:
-        inside = (
-            (keypoints[..., 0] >= 0)
-            & (keypoints[..., 0] <= width)
-            & (keypoints[..., 1] >= 0)
-            & (keypoints[..., 1] <= height)
-        )
-        if keypoints.shape[-1] == 3:
-            keypoints[..., 2] = np.where(inside, keypoints[..., 2], 0.0)
-            keypoints[keypoints[..., 2] == 0, :2] = 0.0
-        else:
-            keypoints[..., 0] = keypoints[..., 0].clip(0, width)
-            keypoints[..., 1] = keypoints[..., 1].clip(0, height)
-    return classes, clipped, keypoints
+def hide_outside(points: np.ndarray | None, size: float, clip: bool = False) -> np.ndarray | None:
+    """Keypoints outside the square [0, size]: visibility 0 and coordinates (0, 0), as YOLO pose
+    labels mark them; without a visibility column they are clipped to the border when ``clip``."""
+    if points is None or not points.size:
+        return points
+    if points.shape[-1] == 3:
+        outside = (points[..., 0] < 0) | (points[..., 0] > size) | (points[..., 1] < 0) | (points[..., 1] > size)
+        points[..., 2] = np.where(outside, 0.0, points[..., 2])
+        points[points[..., 2] == 0, :2] = 0.0
+    elif clip:
+        points[..., :2] = points[..., :2].clip(0, size)
+    return points
 
 
-def _apply_affine(points: np.ndarray, matrix: np.ndarray) -> np.ndarray:
-    return points @ matrix[:2, :2].T + matrix[:2, 2]
+class DetectAugment:
+    """The detection training augmentation (ultralytics-style); every draw comes from ``rng``, in this order:
 
+    1. mosaic, with probability ``mosaic`` while the mosaic is on: this image and three drawn at
+       random around a random centre on a 2S x 2S canvas (boxes clipped to it); otherwise the
+       image centred on an S x S canvas;
+    2. one random scale (1 +- ``random_scale``) about the canvas centre and translation
+       (+- ``translate`` x S) into S x S with ``cv2.warpAffine``; boxes cut to slivers (2 px or
+       less wide or high, or 10 % or less of their area left) are dropped;
+    3. HSV gains 1 +- (``hsv_h``, ``hsv_s``, ``hsv_v``) through lookup tables (hue in OpenCV's 0..180);
+    4. a horizontal flip with probability ``fliplr``, then a vertical one with ``flipud``.
 
-def warp_labels(
-    classes: np.ndarray,
-    boxes: np.ndarray,
-    keypoints: np.ndarray,
-    matrix: np.ndarray,
-    flip_idx: Sequence[int] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Boxes (as the extent of their warped corners) and keypoints through a continuous-pixel affine."""
-    corners = np.stack([boxes[:, [0, 1]], boxes[:, [2, 1]], boxes[:, [2, 3]], boxes[:, [0, 3]]], axis=1)
-    warped = _apply_affine(corners.reshape(-1, 2), matrix).reshape(-1, 4, 2)
-    new_boxes = (
-        np.concatenate([warped.min(axis=1), warped.max(axis=1)], axis=1) if len(boxes) else boxes.copy()
-    )
-    new_keypoints = keypoints.copy()
-    if keypoints.size:
-        new_keypoints[..., :2] = _apply_affine(keypoints[..., :2].reshape(-1, 2), matrix).reshape(
-            keypoints.shape[:-1] + (2,)
-        )
-        if flip_idx is not None and np.linalg.det(matrix[:2, :2]) < 0:
-            new_keypoints = new_keypoints[:, list(flip_idx)]
-    return classes, new_boxes, new_keypoints
-
-
-def warp_image(
-    image: np.ndarray,
-    matrix: np.ndarray,
-    size: tuple[int, int],
-    fill: int | float,
-    interpolation: int = cv2.INTER_LINEAR,
-) -> np.ndarray:
-    """Warp with a matrix given in continuous pixel coordinates (origin at the top-left corner).
-
-    OpenCV addresses pixel centres (pixel i sits at continuous i + 0.5), hence the shifts.
-    """
-    shift = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
-    unshift = np.array([[1.0, 0.0, -0.5], [0.0, 1.0, -0.5], [0.0, 0.0, 1.0]])
-    full = np.vstack([matrix[:2], [0.0, 0.0, 1.0]])
-    pixel_matrix = unshift @ full @ shift
-    border = (fill,) * (image.shape[2] if image.ndim == 3 else 1)
-    return cv2.warpAffine(
-        image,
-        pixel_matrix[:2],
-        (size[1], size[0]),
-        flags=interpolation,
-        borderMode=cv2.BORDER_CONSTANT,
-        borderValue=border,
-    )
-
-
-class DetectAugment(_Seeded):
-    """HSV + random affine (+ flips) for YOLO boxes and keypoints, transformed consistently.
+    Boxes go through the warp as ``box * scale + shift``, the way the detection results were
+    trained (0.5 x (1 - scale) px, at most 0.25 px, from the warped pixels). Keypoints, for PnP,
+    follow the pixels exactly (OpenCV addresses pixel centres); those that leave the picture get
+    visibility 0 and coordinates (0, 0), and ``flip_idx`` reorders left/right keypoints on each flip.
 
     Args:
-        hue_shift / sat_shift / val_shift: albumentations HueSaturationValue limits (hue in
-            OpenCV's 0..180 units for uint8 images, saturation and value on 0..255); hsv_p its probability.
-        degrees, translate, scale, shear: affine ranges (rotation +-degrees, translation as a
-            fraction of the size, scale gain 1 +- scale, shear +-degrees), as in YOLO training.
-        fliplr / flipud: flip probabilities. Markers are chiral (a mirrored marker is not a
-            marker), so these default to 0; enable them for object sets.
-        flip_idx: keypoint permutation applied when the warp mirrors (sets with left/right keypoints).
-        min_visibility: keep a box when at least this fraction of it stays in the image.
-        min_size: minimum box side in pixels after augmentation.
-        fill: grey level of the border uncovered by the warp.
-        blur_p: probability of a light Gaussian blur (sigma 0.1..1.0).
+        mosaic: mosaic probability (ultralytics: 1.0).
+        random_scale: zoom range 1 +- random_scale (ultralytics: scale).
+        translate: translation range as a fraction of the output side.
+        hsv_h / hsv_s / hsv_v: gain ranges of hue, saturation and value.
+        fliplr / flipud: flip probabilities. Markers are chiral (a mirrored marker is another
+            pattern), so the markers set uses 0 (configs/augment/detect.yaml).
+        flip_idx: keypoint permutation applied on each flip (sets with left/right keypoints).
+        fill: grey level of the canvas and of the border the warp uncovers (the letterbox's).
     """
 
     def __init__(
         self,
-        hue_shift: float = 3.0,
-        sat_shift: float = 40.0,
-        val_shift: float = 30.0,
-        hsv_p: float = 0.8,
-        degrees: float = 0.0,
+        mosaic: float = 1.0,
+        random_scale: float = 0.5,
         translate: float = 0.1,
-        scale: float = 0.5,
-        shear: float = 0.0,
-        fliplr: float = 0.0,
+        hsv_h: float = 0.015,
+        hsv_s: float = 0.7,
+        hsv_v: float = 0.4,
+        fliplr: float = 0.5,
         flipud: float = 0.0,
         flip_idx: Sequence[int] | None = None,
-        min_visibility: float = 0.35,
-        min_size: float = 2.0,
-        fill: int = 114,
-        blur_p: float = 0.0,
-        seed: int | None = None,
+        fill: int = PAD_VALUE,
     ) -> None:
-        self.degrees, self.translate, self.scale, self.shear = (
-            float(degrees),
-            float(translate),
-            float(scale),
-            float(shear),
-        )
+        self.mosaic, self.random_scale, self.translate = float(mosaic), float(random_scale), float(translate)
+        self.hsv = (float(hsv_h), float(hsv_s), float(hsv_v))
         self.fliplr, self.flipud = float(fliplr), float(flipud)
         self.flip_idx = list(flip_idx) if flip_idx is not None else None
-        self.min_visibility, self.min_size, self.fill = float(min_visibility), float(min_size), fill
-        self.seed = seed
-        self.photometric = A.Compose(
-            [
-                A.HueSaturationValue(
-                    hue_shift_limit=hue_shift, sat_shift_limit=sat_shift, val_shift_limit=val_shift, p=hsv_p
-                ),
-                A.GaussianBlur(blur_limit=0, sigma_limit=(0.1, 1.0), p=blur_p),
-            ]
-        )
-        self._pipelines = (self.photometric,)
-
-    def random_matrix(self, width: int, height: int) -> np.ndarray:
-        """A 3x3 affine in continuous pixels: centre, flip, rotate + scale, shear, translate back."""
-        rng = self.rng
-        centre = np.array([[1, 0, -width / 2], [0, 1, -height / 2], [0, 0, 1]], dtype=np.float64)
-        flip = np.diag(
-            [-1.0 if rng.random() < self.fliplr else 1.0, -1.0 if rng.random() < self.flipud else 1.0, 1.0]
-        )
-        angle = math.radians(rng.uniform(-self.degrees, self.degrees))
-        gain = rng.uniform(1 - self.scale, 1 + self.scale)
-        rotation = np.array(
-            [
-                [gain * math.cos(angle), -gain * math.sin(angle), 0],
-                [gain * math.sin(angle), gain * math.cos(angle), 0],
-                [0, 0, 1],
-            ]
-        )
-        shear = np.eye(3)
-        shear[0, 1] = math.tan(math.radians(rng.uniform(-self.shear, self.shear)))
-        shear[1, 0] = math.tan(math.radians(rng.uniform(-self.shear, self.shear)))
-        back = np.eye(3)
-        back[0, 2] = width / 2 + rng.uniform(-self.translate, self.translate) * width
-        back[1, 2] = height / 2 + rng.uniform(-self.translate, self.translate) * height
-        return back @ shear @ rotation @ flip @ centre
+        self.fill = int(fill)
 
     def __call__(
-        self, image: np.ndarray, labels: np.ndarray, kpt_shape: Sequence[int] | None = None
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Augment one image (H, W, 3 uint8, RGB) and its YOLO rows; returns the same layout."""
+        self,
+        index: int,
+        count: int,
+        load: Callable[[int], tuple[np.ndarray, np.ndarray]],
+        size: int,
+        rng: np.random.Generator,
+        mosaic_on: bool = True,
+        kpt_shape: Sequence[int] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """One training sample.
+
+        Args:
+            index: the sample; count: how many images ``load`` serves (mosaic partners are drawn from them).
+            load: ``load(i) -> (BGR uint8 image resized so its longer side is size, YOLO rows (N, 5 [+ K * D]))``.
+            size: the square output side S.
+            rng: the sample's generator (:func:`sample_rng`).
+            mosaic_on: False during the last ``close_mosaic`` epochs.
+            kpt_shape: (K, D) of pose rows to carry keypoints along; None: boxes only.
+
+        Returns:
+            (S x S x 3 BGR uint8 image, classes (N,) int64, boxes (N, 4) x0 y0 x1 y1 px,
+            keypoints (N, K, D) px or None).
+        """
+        if mosaic_on and rng.random() < self.mosaic:
+            image, classes, boxes, points = self.load_mosaic(index, count, load, size, rng, kpt_shape)
+        else:
+            image, rows = load(index)
+            classes, boxes = yolo_boxes(rows, image.shape[1], image.shape[0])
+            points = yolo_keypoints(rows, image.shape[1], image.shape[0], kpt_shape)
+            canvas = np.full((size, size, 3), self.fill, np.uint8)
+            top, left = (size - image.shape[0]) // 2, (size - image.shape[1]) // 2
+            canvas[top : top + image.shape[0], left : left + image.shape[1]] = image
+            image, boxes = canvas, boxes + np.array([left, top, left, top])
+            if points is not None:
+                points[..., :2] += (left, top)
+        image, classes, boxes, points = self.random_affine(image, classes, boxes, points, size, rng)
+        image = self.augment_hsv(image, rng)
+        for axis, probability in ((0, self.fliplr), (1, self.flipud)):
+            if rng.random() < probability:
+                image = image[:, ::-1] if axis == 0 else image[::-1]
+                boxes = boxes.copy()
+                boxes[:, [axis, axis + 2]] = size - boxes[:, [axis + 2, axis]]
+                if points is not None:
+                    points[..., axis] = size - points[..., axis]
+                    if self.flip_idx is not None:
+                        points = points[:, self.flip_idx]
+        return np.ascontiguousarray(image), classes, boxes, hide_outside(points, size, clip=True)
+
+    def load_mosaic(
+        self,
+        index: int,
+        count: int,
+        load: Callable[[int], tuple[np.ndarray, np.ndarray]],
+        size: int,
+        rng: np.random.Generator,
+        kpt_shape: Sequence[int] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Four images around a random centre on a 2S x 2S canvas (ultralytics' mosaic)."""
+        centre_x, centre_y = (int(rng.uniform(size / 2, 3 * size / 2)) for _ in range(2))
+        indices = [index, *rng.integers(0, count, 3).tolist()]
+        canvas = np.full((2 * size, 2 * size, 3), self.fill, np.uint8)
+        all_classes, all_boxes, all_points = [], [], []
+        for position, image_index in enumerate(indices):
+            image, rows = load(image_index)
+            h, w = image.shape[:2]
+            if position == 0:  # top left
+                x1a, y1a, x2a, y2a = max(centre_x - w, 0), max(centre_y - h, 0), centre_x, centre_y
+                x1b, y1b, x2b, y2b = w - (x2a - x1a), h - (y2a - y1a), w, h
+            elif position == 1:  # top right
+                x1a, y1a, x2a, y2a = centre_x, max(centre_y - h, 0), min(centre_x + w, 2 * size), centre_y
+                x1b, y1b, x2b, y2b = 0, h - (y2a - y1a), min(w, x2a - x1a), h
+            elif position == 2:  # bottom left
+                x1a, y1a, x2a, y2a = max(centre_x - w, 0), centre_y, centre_x, min(2 * size, centre_y + h)
+                x1b, y1b, x2b, y2b = w - (x2a - x1a), 0, w, min(y2a - y1a, h)
+            else:  # bottom right
+                x1a, y1a, x2a, y2a = centre_x, centre_y, min(centre_x + w, 2 * size), min(2 * size, centre_y + h)
+                x1b, y1b, x2b, y2b = 0, 0, min(w, x2a - x1a), min(y2a - y1a, h)
+            canvas[y1a:y2a, x1a:x2a] = image[y1b:y2b, x1b:x2b]
+            classes, boxes = yolo_boxes(rows, w, h)
+            all_classes.append(classes)
+            all_boxes.append(boxes + np.array([x1a - x1b, y1a - y1b] * 2))
+            points = yolo_keypoints(rows, w, h, kpt_shape)
+            if points is not None:
+                points[..., :2] += (x1a - x1b, y1a - y1b)
+                all_points.append(hide_outside(points, 2 * size))  # cut off with the image
+        boxes = np.concatenate(all_boxes).reshape(-1, 4)
+        boxes = boxes.clip(0, 2 * size)
+        points = np.concatenate(all_points) if all_points else None
+        return canvas, np.concatenate(all_classes), boxes, points
+
+    def random_affine(
+        self,
+        image: np.ndarray,
+        classes: np.ndarray,
+        boxes: np.ndarray,
+        points: np.ndarray | None,
+        size: int,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Random scale and translation into an S x S output (from a 2S mosaic canvas or an S canvas)."""
         height, width = image.shape[:2]
-        matrix = self.random_matrix(width, height)
-        image = self.photometric(image=image)["image"]
-        image = warp_image(image, matrix, (height, width), self.fill)
-        classes, boxes, keypoints = yolo_to_pixels(labels, width, height, kpt_shape)
-        classes, boxes, keypoints = warp_labels(classes, boxes, keypoints, matrix, self.flip_idx)
-        classes, boxes, keypoints = filter_and_clip(
-            classes, boxes, keypoints, width, height, self.min_visibility, self.min_size
-        )
-        return image, pixels_to_yolo(classes, boxes, keypoints, width, height)
+        scale = rng.uniform(1 - self.random_scale, 1 + self.random_scale)
+        # centre -> scale -> translate to the output centre (+ jitter)
+        matrix = np.array([[scale, 0, 0], [0, scale, 0]], dtype=np.float64)
+        matrix[0, 2] = -width / 2 * scale + rng.uniform(0.5 - self.translate, 0.5 + self.translate) * size
+        matrix[1, 2] = -height / 2 * scale + rng.uniform(0.5 - self.translate, 0.5 + self.translate) * size
+        warped = cv2.warpAffine(image, matrix, (size, size), flags=cv2.INTER_LINEAR, borderValue=(self.fill,) * 3)
+        if len(boxes) == 0:
+            return warped, classes, boxes, points
+        new_boxes = boxes * scale + np.array([matrix[0, 2], matrix[1, 2]] * 2)
+        clipped = new_boxes.clip(0, size)
+        area_before = np.prod(new_boxes[:, 2:] - new_boxes[:, :2], 1)
+        wh = clipped[:, 2:] - clipped[:, :2]
+        # Drop boxes cut to slivers: < 2 px wide/high or under 10% of their visible area.
+        keep = (wh[:, 0] > 2) & (wh[:, 1] > 2) & (np.prod(wh, 1) > 0.1 * np.maximum(area_before, 1e-9))
+        if points is not None:
+            # The matrix addresses pixel centres: continuous x -> scale * x + shift + (1 - scale) / 2.
+            points = points[keep]
+            points[..., :2] = points[..., :2] * scale + matrix[:, 2] + 0.5 * (1 - scale)
+        return warped, classes[keep], clipped[keep], points
 
-
-def mosaic(
-    images: Sequence[np.ndarray],
-    labels: Sequence[np.ndarray],
-    size: int,
-    rng: np.random.Generator,
-    kpt_shape: Sequence[int] | None = None,
-    fill: int = 114,
-    min_visibility: float = 0.35,
-    min_size: float = 2.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Four images around a random centre in one ``size`` x ``size`` picture (YOLO mosaic).
-
-    Each image is resized so its longer side is ``size`` and placed in one quadrant
-    touching the centre, which is drawn uniformly from the middle half of the output.
-    """
-    if len(images) != 4 or len(labels) != 4:
-        raise ValueError(f"mosaic takes 4 images and 4 label arrays, got {len(images)} and {len(labels)}")
-    channels = images[0].shape[2] if images[0].ndim == 3 else 1
-    canvas = np.full(
-        (size, size, channels) if images[0].ndim == 3 else (size, size), fill, dtype=images[0].dtype
-    )
-    centre_x, centre_y = (int(rng.uniform(0.25 * size, 0.75 * size)) for _ in range(2))
-    all_classes, all_boxes, all_keypoints = [], [], []
-    for quadrant, (image, rows) in enumerate(zip(images, labels)):
-        height, width = image.shape[:2]
-        ratio = size / max(height, width)
-        new_w, new_h = max(1, round(width * ratio)), max(1, round(height * ratio))
-        resized = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_LINEAR)
-        # Top-left corner of the resized image on the canvas, per quadrant (TL, TR, BL, BR).
-        left = centre_x - new_w if quadrant in (0, 2) else centre_x
-        top = centre_y - new_h if quadrant in (0, 1) else centre_y
-        x0, y0, x1, y1 = max(left, 0), max(top, 0), min(left + new_w, size), min(top + new_h, size)
-        if x1 > x0 and y1 > y0:
-            canvas[y0:y1, x0:x1] = resized[y0 - top : y1 - top, x0 - left : x1 - left]
-        classes, boxes, keypoints = yolo_to_pixels(rows, width, height, kpt_shape)
-        # cv2.resize maps continuous coordinates exactly by the scale factor (new / old size).
-        matrix = np.array([[new_w / width, 0, left], [0, new_h / height, top], [0, 0, 1]], dtype=np.float64)
-        classes, boxes, keypoints = warp_labels(classes, boxes, keypoints, matrix)
-        # Boxes of this image may be cut by its own quadrant's border, not only the canvas.
-        limits = np.array([x0, y0, x1, y1], dtype=np.float64)
-        keep_area = (boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1])
-        cut = np.stack(
-            [
-                boxes[:, 0].clip(x0, x1),
-                boxes[:, 1].clip(y0, y1),
-                boxes[:, 2].clip(x0, x1),
-                boxes[:, 3].clip(y0, y1),
-            ],
-            axis=1,
-        )
-        cut_w, cut_h = cut[:, 2] - cut[:, 0], cut[:, 3] - cut[:, 1]
-        keep = (
-            (cut_w >= min_size)
-            & (cut_h >= min_size)
-            & (cut_w * cut_h >= min_visibility * np.maximum(keep_area, 1e-12))
-        )
-        if keypoints.size:
-            outside = (
-                (keypoints[..., 0] < limits[0])
-                | (keypoints[..., 0] > limits[2])
-                | (keypoints[..., 1] < limits[1])
-                | (keypoints[..., 1] > limits[3])
-            )
-            if keypoints.shape[-1] == 3:
-                keypoints[..., 2] = np.where(outside, 0.0, keypoints[..., 2])
-                keypoints[keypoints[..., 2] == 0, :2] = 0.0
-        all_classes.append(classes[keep])
-        all_boxes.append(cut[keep])
-        all_keypoints.append(keypoints[keep])
-    classes = np.concatenate(all_classes)
-    boxes = np.concatenate(all_boxes).reshape(-1, 4)
-    count, dim = (int(kpt_shape[0]), int(kpt_shape[1])) if kpt_shape else (0, 2)
-    keypoints = np.concatenate(all_keypoints).reshape(len(classes), count, dim)
-    return canvas, pixels_to_yolo(classes, boxes, keypoints, size, size)
+    def augment_hsv(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Random hue / saturation / value gains of a BGR uint8 image, through lookup tables."""
+        gains = rng.uniform(-1, 1, 3) * np.array(self.hsv) + 1
+        hue, saturation, value = cv2.split(cv2.cvtColor(image, cv2.COLOR_BGR2HSV))
+        lut = np.arange(256, dtype=np.float64)
+        lut_hue = ((lut * gains[0]) % 180).astype(np.uint8)
+        lut_sat = np.clip(lut * gains[1], 0, 255).astype(np.uint8)
+        lut_val = np.clip(lut * gains[2], 0, 255).astype(np.uint8)
+        merged = cv2.merge((cv2.LUT(hue, lut_hue), cv2.LUT(saturation, lut_sat), cv2.LUT(value, lut_val)))
+        return cv2.cvtColor(merged, cv2.COLOR_HSV2BGR)
 
 
 # --------------------------------------------------------------------------- segmentation
-class SegmentAugment(_Seeded):
-    """Random scale-crop to ``size``, flips and colour jitter; masks and depth stay exact ids.
-
-    Args:
-        size: output [height, width].
-        crop_scale: area fraction of the crop before resizing (small = zoom in).
-        crop_ratio: aspect-ratio range of the crop.
-        fliplr / flipud: flip probabilities (nadir aerial views have no preferred "up").
-        jitter_p, brightness, contrast, saturation, hue: colour jitter on the image only.
-        box_min_visibility: keep a box (multi-task sets) while this fraction of it stays in the crop.
+class SegmentAugment:
+    """The segmentation training augmentation; every draw comes from ``rng``, in this order:
+    a horizontal flip (probability ``fliplr``), a vertical flip (``flipud``), then
+    ``image * gain + bias`` with gain uniform in ``contrast`` and bias uniform in ``brightness``
+    (grey levels), clipped to 0..255. Masks (nearest-neighbour ids, ``ignore_index`` included)
+    and YOLO boxes ``cls cx cy w h`` (normalised) follow the flips; the jitter is on the image only.
+    An aerial view has no preferred left/right or up/down, hence both flips at 0.5.
     """
 
     def __init__(
         self,
-        size: Sequence[int] = (256, 256),
-        crop_scale: Sequence[float] = (0.25, 1.0),
-        crop_ratio: Sequence[float] = (0.75, 1.333),
         fliplr: float = 0.5,
         flipud: float = 0.5,
-        jitter_p: float = 0.8,
-        brightness: float = 0.3,
-        contrast: float = 0.3,
-        saturation: float = 0.3,
-        hue: float = 0.02,
-        box_min_visibility: float = 0.35,
-        seed: int | None = None,
+        contrast: Sequence[float] = (0.75, 1.25),
+        brightness: Sequence[float] = (-20.0, 20.0),
     ) -> None:
-        self.size = (int(size[0]), int(size[1]))
-        self.seed = seed
-        self.pipeline = A.Compose(
-            [
-                A.RandomResizedCrop(
-                    size=self.size,
-                    scale=_pair(crop_scale),
-                    ratio=_pair(crop_ratio),
-                    mask_interpolation=cv2.INTER_NEAREST,
-                    p=1.0,
-                ),
-                A.HorizontalFlip(p=fliplr),
-                A.VerticalFlip(p=flipud),
-                A.ColorJitter(
-                    brightness=brightness, contrast=contrast, saturation=saturation, hue=hue, p=jitter_p
-                ),
-            ],
-            additional_targets={"depth": "mask"},
-            mask_interpolation=cv2.INTER_NEAREST,
-            # Boxes of multi-task sets are normalised, so crops and flips map them exactly.
-            bbox_params=A.BboxParams(
-                format="yolo", label_fields=["box_classes"], min_visibility=box_min_visibility, clip=True
-            ),
-        )
-        self._pipelines = (self.pipeline,)
+        self.fliplr, self.flipud = float(fliplr), float(flipud)
+        self.contrast, self.brightness = _pair(contrast), _pair(brightness)
 
     def __call__(
-        self,
-        image: np.ndarray,
-        mask: np.ndarray,
-        depth: np.ndarray | None = None,
-        boxes: np.ndarray | None = None,
-    ) -> dict[str, Any]:
-        """{"image", "mask"[, "depth"][, "boxes"]} augmented together; ``boxes`` are YOLO rows (N, 5)."""
-        _ = self.rng
-        inputs: dict[str, Any] = {"image": image, "mask": mask}
-        if depth is not None:
-            inputs["depth"] = depth
-        rows = (
-            np.zeros((0, 5), np.float32)
-            if boxes is None
-            else np.asarray(boxes, np.float32).reshape(len(boxes), 5)
-        )
-        result = self.pipeline(**inputs, bboxes=rows[:, 1:5], box_classes=rows[:, 0].tolist())
-        output = {key: result[key] for key in inputs}
-        if boxes is not None:
-            kept = np.asarray(result["bboxes"], dtype=np.float32).reshape(-1, 4)
-            classes = np.asarray(result["box_classes"], dtype=np.float32).reshape(-1, 1)
-            output["boxes"] = np.concatenate([classes, kept], axis=1)
-        return output
+        self, image: np.ndarray, mask: np.ndarray | None, boxes: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """(image H x W x 3 uint8, mask H x W or None, boxes (N, 5) YOLO rows) -> the same, augmented."""
+        boxes = boxes.copy()
+        if rng.random() < self.fliplr:
+            image = image[:, ::-1]
+            mask = mask[:, ::-1] if mask is not None else None
+            boxes[:, 1] = 1.0 - boxes[:, 1]
+        if rng.random() < self.flipud:
+            image = image[::-1]
+            mask = mask[::-1] if mask is not None else None
+            boxes[:, 2] = 1.0 - boxes[:, 2]
+        gain, bias = rng.uniform(*self.contrast), rng.uniform(*self.brightness)
+        image = np.clip(image.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
+        return np.ascontiguousarray(image), (np.ascontiguousarray(mask) if mask is not None else None), boxes
 
 
 def build_augment(config: Any) -> Any:

@@ -3,9 +3,11 @@
 Reads a YOLO dataset YAML through :mod:`vloc_train.data.formats.yolo` (pose rows are
 fine: only ``cls cx cy w h`` is used) after running the validator. Evaluation images are
 letterboxed with the runtime's own :func:`vloc_runtime.detection.letterbox`, so training
-and deployment see the same pixels. Training adds ultralytics-style augmentation: mosaic
-of four images (switched off for the last ``close_mosaic`` epochs), random scale and
-translation, HSV jitter and flips.
+and deployment see the same pixels. Training samples go through
+:class:`vloc_train.data.augment.DetectAugment` (ultralytics-style mosaic of four images, switched
+off for the last ``close_mosaic`` epochs, random scale and translation, HSV gains, flips), built
+from this module's ``mosaic random_scale translate hsv_h hsv_s hsv_v fliplr flipud`` arguments
+and drawn from ``sample_rng(seed, epoch, index)``.
 
 A batch is ``(images (B, 3, S, S) float RGB 0-1, targets (M, 6) [image, cls, cx, cy, w, h]
 normalised to the network input, metas)``; each meta has the image path, its letterbox
@@ -27,6 +29,7 @@ from vloc_runtime.detection import PAD_VALUE, LetterboxInfo, letterbox
 from vloc_runtime.formats import FormatError
 from vloc_runtime.subcommands import CommandError
 
+from vloc_train.data.augment import DetectAugment, sample_rng, yolo_boxes
 from vloc_train.data.formats.yolo import read_yolo_dataset
 
 log = logging.getLogger(__name__)
@@ -56,25 +59,18 @@ def read_bgr(path: Path) -> np.ndarray:
 
 
 class DetectionDataset(Dataset):
-    """Images with YOLO boxes; ``augment`` turns on mosaic / affine / HSV / flips."""
+    """Images with YOLO boxes; with ``augment`` (a :class:`DetectAugment`) each sample is augmented."""
 
     def __init__(
         self,
         images: list[Path],
         labels: list[np.ndarray],
         imgsz: int,
-        augment: bool = False,
-        mosaic: float = 1.0,
-        degrees_scale: float = 0.5,
-        translate: float = 0.1,
-        hsv: tuple[float, float, float] = (0.015, 0.7, 0.4),
-        fliplr: float = 0.5,
-        flipud: float = 0.0,
+        augment: DetectAugment | None = None,
         cache: bool = False,
         seed: int = 0,
     ):
         self.images, self.labels, self.imgsz, self.augment = images, labels, imgsz, augment
-        self.mosaic, self.scale, self.translate, self.hsv, self.fliplr, self.flipud = mosaic, degrees_scale, translate, hsv, fliplr, flipud
         self.seed = seed
         # Shared with the worker processes (forked after it is created): 1 = mosaic on, and the epoch for seeding.
         self.state = torch.tensor([1, 0], dtype=torch.int64).share_memory_()
@@ -91,7 +87,7 @@ class DetectionDataset(Dataset):
         self.state[1] = epoch
 
     def load_resized(self, index: int) -> tuple[np.ndarray, tuple[int, int]]:
-        """The image resized so its longer side is ``imgsz`` (used by mosaic and the affine path)."""
+        """The image resized so its longer side is ``imgsz`` (what the augmentation starts from)."""
         if self.cache[index] is not None:
             image = self.cache[index]
             original = self.original_shape(index)
@@ -112,104 +108,24 @@ class DetectionDataset(Dataset):
             self._shapes = shapes
         return shapes[index]
 
-    def boxes_pixels(self, index: int, width: float, height: float) -> tuple[np.ndarray, np.ndarray]:
-        rows = self.labels[index]
-        classes = rows[:, 0].astype(np.int64)
-        cx, cy, w, h = rows[:, 1] * width, rows[:, 2] * height, rows[:, 3] * width, rows[:, 4] * height
-        return classes, np.stack((cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2), 1).reshape(-1, 4)
+    def load_labelled(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """(resized image, YOLO rows): what :class:`DetectAugment` loads, for the sample and its mosaic partners."""
+        return self.load_resized(index)[0], self.labels[index]
 
     def __getitem__(self, index: int):
         size = self.imgsz
-        if not self.augment:
+        if self.augment is None:
             image = read_bgr(self.images[index])
             height, width = image.shape[:2]
             padded, info = letterbox(image, (size, size))
-            classes, boxes = self.boxes_pixels(index, width, height)
+            classes, boxes = yolo_boxes(self.labels[index], width, height)
             boxes_input = boxes * info.scale + np.array([info.pad_x, info.pad_y] * 2)
             meta = {"path": str(self.images[index]), "letterbox": letterbox_tuple(info), "boxes_xyxy": boxes, "class_ids": classes}
             return self.to_sample(padded, classes, boxes_input, meta)
-        rng = np.random.default_rng([self.seed, int(self.state[1]), index])
-        if self.state[0] and rng.random() < self.mosaic:
-            image, classes, boxes = self.load_mosaic(index, rng)
-        else:
-            image, (height, width) = self.load_resized(index)
-            classes, boxes = self.boxes_pixels(index, image.shape[1], image.shape[0])
-            canvas = np.full((size, size, 3), PAD_VALUE, np.uint8)
-            top, left = (size - image.shape[0]) // 2, (size - image.shape[1]) // 2
-            canvas[top : top + image.shape[0], left : left + image.shape[1]] = image
-            image, boxes = canvas, boxes + np.array([left, top, left, top])
-        image, classes, boxes = self.random_affine(image, classes, boxes, rng, border=size // 2 if image.shape[0] > size else 0)
-        image = self.augment_hsv(image, rng)
-        if rng.random() < self.fliplr:
-            image = image[:, ::-1]
-            boxes = boxes.copy()
-            boxes[:, [0, 2]] = size - boxes[:, [2, 0]]
-        if rng.random() < self.flipud:
-            image = image[::-1]
-            boxes = boxes.copy()
-            boxes[:, [1, 3]] = size - boxes[:, [3, 1]]
+        rng = sample_rng(self.seed, int(self.state[1]), index)
+        image, classes, boxes, _ = self.augment(index, len(self), self.load_labelled, size, rng, mosaic_on=bool(self.state[0]))
         meta = {"path": str(self.images[index]), "letterbox": (1.0, 0.0, 0.0, size, size), "boxes_xyxy": boxes, "class_ids": classes}
-        return self.to_sample(np.ascontiguousarray(image), classes, boxes, meta)
-
-    def load_mosaic(self, index: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Four images around a random centre on a 2S x 2S canvas (ultralytics' mosaic)."""
-        size = self.imgsz
-        centre_x, centre_y = (int(rng.uniform(size / 2, 3 * size / 2)) for _ in range(2))
-        indices = [index, *rng.integers(0, len(self), 3).tolist()]
-        canvas = np.full((2 * size, 2 * size, 3), PAD_VALUE, np.uint8)
-        all_classes, all_boxes = [], []
-        for position, image_index in enumerate(indices):
-            image, _ = self.load_resized(image_index)
-            h, w = image.shape[:2]
-            if position == 0:  # top left
-                x1a, y1a, x2a, y2a = max(centre_x - w, 0), max(centre_y - h, 0), centre_x, centre_y
-                x1b, y1b, x2b, y2b = w - (x2a - x1a), h - (y2a - y1a), w, h
-            elif position == 1:  # top right
-                x1a, y1a, x2a, y2a = centre_x, max(centre_y - h, 0), min(centre_x + w, 2 * size), centre_y
-                x1b, y1b, x2b, y2b = 0, h - (y2a - y1a), min(w, x2a - x1a), h
-            elif position == 2:  # bottom left
-                x1a, y1a, x2a, y2a = max(centre_x - w, 0), centre_y, centre_x, min(2 * size, centre_y + h)
-                x1b, y1b, x2b, y2b = w - (x2a - x1a), 0, w, min(y2a - y1a, h)
-            else:  # bottom right
-                x1a, y1a, x2a, y2a = centre_x, centre_y, min(centre_x + w, 2 * size), min(2 * size, centre_y + h)
-                x1b, y1b, x2b, y2b = 0, 0, min(w, x2a - x1a), min(y2a - y1a, h)
-            canvas[y1a:y2a, x1a:x2a] = image[y1b:y2b, x1b:x2b]
-            classes, boxes = self.boxes_pixels(image_index, w, h)
-            all_classes.append(classes)
-            all_boxes.append(boxes + np.array([x1a - x1b, y1a - y1b] * 2))
-        boxes = np.concatenate(all_boxes).reshape(-1, 4)
-        boxes = boxes.clip(0, 2 * size)
-        return canvas, np.concatenate(all_classes), boxes
-
-    def random_affine(self, image, classes, boxes, rng, border: int = 0):
-        """Random scale and translation into an S x S output (from a 2S mosaic canvas when ``border``)."""
-        size = self.imgsz
-        height, width = image.shape[:2]
-        scale = rng.uniform(1 - self.scale, 1 + self.scale)
-        # centre -> scale -> translate to the output centre (+ jitter)
-        matrix = np.array([[scale, 0, 0], [0, scale, 0]], dtype=np.float64)
-        matrix[0, 2] = -width / 2 * scale + rng.uniform(0.5 - self.translate, 0.5 + self.translate) * size
-        matrix[1, 2] = -height / 2 * scale + rng.uniform(0.5 - self.translate, 0.5 + self.translate) * size
-        warped = cv2.warpAffine(image, matrix, (size, size), flags=cv2.INTER_LINEAR, borderValue=(PAD_VALUE,) * 3)
-        if len(boxes) == 0:
-            return warped, classes, boxes
-        new_boxes = boxes * scale + np.array([matrix[0, 2], matrix[1, 2]] * 2)
-        clipped = new_boxes.clip(0, size)
-        area_before = np.prod(new_boxes[:, 2:] - new_boxes[:, :2], 1)
-        wh = clipped[:, 2:] - clipped[:, :2]
-        # Drop boxes cut to slivers: < 2 px wide/high or under 10% of their visible area.
-        keep = (wh[:, 0] > 2) & (wh[:, 1] > 2) & (np.prod(wh, 1) > 0.1 * np.maximum(area_before, 1e-9))
-        return warped, classes[keep], clipped[keep]
-
-    def augment_hsv(self, image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        gains = rng.uniform(-1, 1, 3) * np.array(self.hsv) + 1
-        hue, saturation, value = cv2.split(cv2.cvtColor(image, cv2.COLOR_BGR2HSV))
-        lut = np.arange(256, dtype=np.float64)
-        lut_hue = ((lut * gains[0]) % 180).astype(np.uint8)
-        lut_sat = np.clip(lut * gains[1], 0, 255).astype(np.uint8)
-        lut_val = np.clip(lut * gains[2], 0, 255).astype(np.uint8)
-        merged = cv2.merge((cv2.LUT(hue, lut_hue), cv2.LUT(saturation, lut_sat), cv2.LUT(value, lut_val)))
-        return cv2.cvtColor(merged, cv2.COLOR_HSV2BGR)
+        return self.to_sample(image, classes, boxes, meta)
 
     def to_sample(self, image_bgr: np.ndarray, classes: np.ndarray, boxes_xyxy: np.ndarray, meta: dict):
         size = self.imgsz
@@ -232,6 +148,9 @@ class DetectionDataModule(L.LightningDataModule):
     Args:
         dataset_yaml: the dataset YAML (``path, train, val, test, names``).
         imgsz: square network input; rounded up to a multiple of 32 with a warning.
+        mosaic, random_scale, translate, hsv_h, hsv_s, hsv_v, fliplr, flipud: the training augmentation,
+            :class:`vloc_train.data.augment.DetectAugment`'s arguments (``data/markers.yaml`` takes them
+            from configs/augment/detect.yaml).
         close_mosaic: mosaic off for the last N epochs (the module calls :meth:`set_epoch`).
         cache: keep resized training images in RAM (shared by forked workers).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
@@ -284,10 +203,11 @@ class DetectionDataModule(L.LightningDataModule):
             raise CommandError(f"{dataset.yaml_path}: split {split!r} has no images (looked in {', '.join(map(str, dataset.splits[split]))})")
         labels = [dataset.labels(image)[:, :5] for image in images]
         hp = self.hparams
-        return DetectionDataset(
-            images, labels, self.imgsz, augment=augment, mosaic=hp.mosaic, degrees_scale=hp.random_scale, translate=hp.translate,
-            hsv=(hp.hsv_h, hp.hsv_s, hp.hsv_v), fliplr=hp.fliplr, flipud=hp.flipud, cache=hp.cache and augment, seed=hp.seed,
-        )  # fmt: skip
+        augmenter = DetectAugment(
+            mosaic=hp.mosaic, random_scale=hp.random_scale, translate=hp.translate, hsv_h=hp.hsv_h, hsv_s=hp.hsv_s, hsv_v=hp.hsv_v,
+            fliplr=hp.fliplr, flipud=hp.flipud, fill=PAD_VALUE,
+        ) if augment else None  # fmt: skip
+        return DetectionDataset(images, labels, self.imgsz, augment=augmenter, cache=hp.cache and augment, seed=hp.seed)
 
     def setup(self, stage: str | None = None) -> None:
         if self.datasets:

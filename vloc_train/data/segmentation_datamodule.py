@@ -5,7 +5,10 @@ Reads a segmentation dataset YAML (``vloc_train.data.formats.masks``): the synth
 stretched to ``image_size`` through :func:`vloc_runtime.segmentation.prepare_segmentation_image`
 (the runtime's own preprocessing), its mask resized with nearest neighbour, and, for the
 multi-task model, the YOLO boxes of ``labels/<split>/<stem>.txt`` (normalised, so unchanged by
-the stretch). ``ignore_index`` pixels pass through untouched for the loss and metrics.
+the stretch). ``ignore_index`` pixels pass through untouched for the loss and metrics. Training
+samples are augmented at input size, before that conversion, by
+:class:`vloc_train.data.augment.SegmentAugment` (flips, brightness/contrast), drawn from
+``sample_rng(seed, epoch, index)``.
 
 A batch is a dict: ``image`` (B, 3, H, W) float, ``mask`` (B, H, W) long, ``boxes`` (M, 6) =
 (image index in batch, class, cx, cy, w, h), ``path`` (list of str).
@@ -24,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 from vloc_runtime.formats import FormatError
 from vloc_runtime.segmentation import prepare_segmentation_image
 
+from vloc_train.data.augment import SegmentAugment, sample_rng
 from vloc_train.data.formats.masks import SegmentationDataset, read_mask, read_segmentation_dataset
 from vloc_train.data.formats.yolo import label_path_for, read_yolo_labels
 
@@ -76,7 +80,7 @@ class SegmentationSamples(Dataset):
     """One split. Images are decoded, resized and (optionally) kept in memory once."""
 
     def __init__(self, dataset: SegmentationDataset, images: list[Path], input_size: tuple[int, int],
-                 with_boxes: bool, augment: bool, seed: int, cache: bool, with_masks: bool = True):
+                 with_boxes: bool, augment: SegmentAugment | None, seed: int, cache: bool, with_masks: bool = True):
         self.dataset, self.images, self.input_size = dataset, images, input_size
         self.with_boxes, self.augment, self.seed, self.with_masks = with_boxes, augment, seed, with_masks
         self.cache: dict[int, tuple] | None = {} if cache else None
@@ -96,29 +100,13 @@ class SegmentationSamples(Dataset):
 
     def __getitem__(self, index: int) -> dict:
         image, mask, boxes = self._load(index)
-        if self.augment:
-            image, mask, boxes = self._augment(image, mask, boxes, np.random.default_rng((self.seed, self.epoch, index)))
+        if self.augment is not None:
+            image, mask, boxes = self.augment(image, mask, boxes, sample_rng(self.seed, self.epoch, index))
         tensor = torch.from_numpy(prepare_segmentation_image(image, self.input_size))
         mask_tensor = (torch.from_numpy(mask.astype(np.int64)) if mask is not None
                        else torch.full(self.input_size, self.ignore_index, dtype=torch.int64))
         return {"image": tensor, "mask": mask_tensor, "boxes": torch.from_numpy(np.ascontiguousarray(boxes)),
                 "path": str(self.images[index])}
-
-    @staticmethod
-    def _augment(image: np.ndarray, mask: np.ndarray | None, boxes: np.ndarray, rng: np.random.Generator):
-        """Flips (an aerial view has no preferred left/right or up/down) and brightness/contrast jitter."""
-        boxes = boxes.copy()
-        if rng.random() < 0.5:
-            image = image[:, ::-1]
-            mask = mask[:, ::-1] if mask is not None else None
-            boxes[:, 1] = 1.0 - boxes[:, 1]
-        if rng.random() < 0.5:
-            image = image[::-1]
-            mask = mask[::-1] if mask is not None else None
-            boxes[:, 2] = 1.0 - boxes[:, 2]
-        gain, bias = rng.uniform(0.75, 1.25), rng.uniform(-20, 20)
-        image = np.clip(image.astype(np.float32) * gain + bias, 0, 255).astype(np.uint8)
-        return np.ascontiguousarray(image), (np.ascontiguousarray(mask) if mask is not None else None), boxes
 
 
 def collate_segmentation(samples: list[dict]) -> dict:
@@ -139,6 +127,9 @@ class SegmentationDataModule(L.LightningDataModule):
         image_size: network input [height, width] (multiples of 32).
         with_boxes: also load YOLO boxes (multi-task / detection rows).
         with_masks: load masks (off for detection-only training on a set without masks).
+        augment: training augmentation, :class:`vloc_train.data.augment.SegmentAugment`: True for its
+            defaults, a dict of its arguments (``data/segmentation.yaml`` passes configs/augment/segment.yaml's),
+            False / None for none.
         val_fraction / test_fraction: when the YAML defines only ``train`` (e.g. one CamVid split),
             carve val and test out of it, deterministically from ``split_seed``.
         max_images: cap per split (quick CPU runs); None = all.
@@ -148,7 +139,7 @@ class SegmentationDataModule(L.LightningDataModule):
 
     def __init__(self, data_dir: str = "datasets/segmentation_small", image_size: list[int] | int = (256, 256),
                  batch_size: int = 8, eval_batch_size: int | None = None, num_workers: int = 0,
-                 with_boxes: bool = True, with_masks: bool = True, augment: bool = True, cache_images: bool = True,
+                 with_boxes: bool = True, with_masks: bool = True, augment: bool | dict = True, cache_images: bool = True,
                  val_fraction: float = 0.2, test_fraction: float = 0.2, split_seed: int = 0,
                  max_images: int | None = None, generate_if_missing: bool = False, preset: str = "segmentation",
                  generate_seed: int = 0, generate_size: str = "small", validate: bool = True, seed: int = 0):
@@ -163,6 +154,8 @@ class SegmentationDataModule(L.LightningDataModule):
         self.dataset: SegmentationDataset | None = None
         self.split_images: dict[str, list[Path]] = {}
         self.samples: dict[str, SegmentationSamples] = {}
+        self.augmenter = (SegmentAugment(**augment) if isinstance(augment, dict)
+                          else SegmentAugment() if augment else None)
 
     # --------------------------------------------------------------- dataset facts for the model
     def describe(self) -> dict:
@@ -228,7 +221,7 @@ class SegmentationDataModule(L.LightningDataModule):
             log.warning("%s has no box_names: training without boxes", self.yaml_path)
         for name, images in splits.items():
             self.samples[name] = SegmentationSamples(
-                dataset, images, self.input_size, with_boxes, augment=self.hparams.augment and name == "train",
+                dataset, images, self.input_size, with_boxes, augment=self.augmenter if name == "train" else None,
                 seed=self.hparams.seed, cache=self.hparams.cache_images, with_masks=self.hparams.with_masks,
             )
 
