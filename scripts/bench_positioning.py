@@ -8,6 +8,8 @@ Examples::
         --data datasets/markers --out outputs/bench_positioning.json
     # plumbing / upper bound on speed: untrained networks exported here at 320 and 640
     python scripts/bench_positioning.py --untrained lightv8n --untrained yolov8n --imgsz 320 640
+    # rectangular inputs for a 640 x 480 camera (HxW; each a multiple of the largest stride)
+    python scripts/bench_positioning.py --untrained lightv8n --imgsz 320 256x320 640 480x640
 
 Each stage is timed separately over real frames of the markers test split (letterbox
 pre-processing, onnxruntime inference, decoding + NMS, PnP with the chosen keypoints);
@@ -38,8 +40,20 @@ from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner, Positioni
 UNTRAINED = {"lightv8n": ("n", "gdetect", "trim"), "yolov8n": ("n", "detect", "full")}
 
 
-def export_untrained(variant: str, imgsz: int, out: Path, num_classes: int = 13) -> Path:
-    """Export a randomly initialised detector at ``imgsz`` through the project's exporter (speed only)."""
+def parse_size(text: str) -> tuple[int, int]:
+    """``320`` -> (320, 320); ``256x320`` -> (256, 320) (height x width)."""
+    parts = text.lower().split("x")
+    try:
+        size = tuple(int(part) for part in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected N or HxW, got {text!r}") from None
+    if len(size) not in (1, 2) or min(size) <= 0:
+        raise argparse.ArgumentTypeError(f"expected N or HxW, got {text!r}")
+    return (size[0], size[0]) if len(size) == 1 else size
+
+
+def export_untrained(variant: str, imgsz: int | tuple[int, int], out: Path, num_classes: int = 13) -> Path:
+    """Export a randomly initialised detector at ``imgsz`` (int or (h, w)) through the project's exporter (speed only)."""
     import torch
 
     from vloc_train.export.onnx_export import export_onnx
@@ -48,6 +62,7 @@ def export_untrained(variant: str, imgsz: int, out: Path, num_classes: int = 13)
     from vloc_train.models.yolov8 import DecodedDetector, build_yolov8
 
     scale, head, structure = UNTRAINED[variant]
+    height, width = (imgsz, imgsz) if isinstance(imgsz, int) else imgsz
 
     class UntrainedDetector(VlocModule):
         task = "detect"
@@ -61,7 +76,7 @@ def export_untrained(variant: str, imgsz: int, out: Path, num_classes: int = 13)
             return DecodedDetector(fuse_model(self.network.eval()))
 
         def export_example_input(self, batch_size: int = 1) -> torch.Tensor:
-            return torch.rand(batch_size, 3, imgsz, imgsz)
+            return torch.rand(batch_size, 3, height, width)
 
         def export_output_names(self) -> list[str]:
             return ["predictions"]
@@ -74,7 +89,7 @@ def export_untrained(variant: str, imgsz: int, out: Path, num_classes: int = 13)
                 "iou_threshold": "0.7",
             }
 
-    path = out / f"{variant}_untrained_{imgsz}.onnx"
+    path = out / (f"{variant}_untrained_{height}.onnx" if height == width else f"{variant}_untrained_{height}x{width}.onnx")
     export_onnx(
         UntrainedDetector(),
         path,
@@ -127,7 +142,8 @@ def bench_model(
     total = sum(means.values())
     return {
         "model": str(path),
-        "imgsz": list(model.input_size),
+        "imgsz": list(model.input_size),  # [height, width] of the network input
+        "precision": str(model.metadata.get("quantization", "fp32")),
         "exported_from": model.metadata.get("exported_from"),
         "latency_ms_pre": means["pre"],
         "latency_ms_infer": means["infer"],
@@ -191,10 +207,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--imgsz",
-        type=int,
+        type=parse_size,
         nargs="+",
-        default=[320, 640],
-        help="input sizes for --untrained (default 320 640)",
+        default=[(320, 320), (640, 640)],
+        help="input sizes for --untrained: N (square) or HxW (default 320 640)",
     )
     parser.add_argument(
         "--data",
@@ -244,7 +260,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.untrained and str(path).startswith(scratch):
                 result["model"] = Path(path).name + " (untrained, exported by this script)"
             results.append(result)
-            print(f"{result['model']}: imgsz {result['imgsz']} -> {result['fps']:.1f} FPS "
+            print(f"{result['model']}: imgsz {result['imgsz']} {result['precision']} -> {result['fps']:.1f} FPS "
                   f"(idle-machine estimate {result['fps_estimate_idle_machine']:.1f}) "
                   f"(pre {result['latency_ms_pre']:.2f} + infer {result['latency_ms_infer']:.2f} + post "
                   f"{result['latency_ms_post']:.2f} + pnp {result['latency_ms_pnp']:.2f} ms)", file=sys.stderr)  # fmt: skip
