@@ -19,7 +19,8 @@ export:
   # Random inputs compared between PyTorch and onnxruntime after export.
   verify_batches: 3
   verify_batch_size: 2
-  # Largest acceptable |torch - onnxruntime| on any output element.
+  # Largest acceptable |torch - onnxruntime| on any output, as a fraction of max(1, that output's
+  # largest magnitude) (boxes in pixels and logits round more coarsely in float32 than scores).
   tolerance: 1.0e-4
 
 hydra:

@@ -23,7 +23,7 @@ from vloc_runtime.model import load_onnx
 
 from vloc_train.cli.metrics import main as metrics_main
 from vloc_train.data.detection_datamodule import DetectionDataModule
-from vloc_train.export.onnx_export import export_onnx, verify_onnx
+from vloc_train.export.onnx_export import export_onnx, onnx_difference, verify_onnx
 from vloc_train.lit.detect import DetectionModule
 from vloc_train.models import box_ops
 
@@ -56,7 +56,11 @@ def toy(tmp_path_factory):
 def test_runtime_detections_equal_training_predictions(tmp_path, toy, structure, head):
     module = confident_random_module(structure, head)
     path = export_onnx(module, tmp_path / "model.onnx").path
-    assert verify_onnx(module, path, batches=1, batch_size=2) < 0.05  # pixels (boxes reach hundreds), scores far closer
+    max_abs_diff, scaled_diff = onnx_difference(module, path, batches=1, batch_size=2)
+    assert max_abs_diff == verify_onnx(module, path, batches=1, batch_size=2)
+    assert max_abs_diff < 0.05  # pixels (boxes reach hundreds), scores far closer
+    # vloc-export's criterion: relative to the output's magnitude, so float32 rounding of pixel boxes passes
+    assert scaled_diff <= 1e-4 and scaled_diff <= max_abs_diff
     model = load_onnx(path, "detect")
     assert model.metadata["class_names"] == ["red", "green", "blue"]
     assert model.metadata["strides"] == list(module.model.strides)

@@ -5,7 +5,9 @@ exports ``export_model()`` with a dynamic batch axis and the vloc metadata (at
 ``export.imgsz``: one int or [height, width], multiples of the largest stride; default
 the training size, square), then runs
 onnxruntime against PyTorch on fresh random inputs and prints the max abs difference.
-Fails (exit 2) when that difference exceeds ``export.tolerance``.
+Fails (exit 2) when, on any output, that difference exceeds ``export.tolerance`` times
+max(1, the output's largest magnitude): boxes in pixels and logits in the tens round
+more coarsely in float32 than scores near 1.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import hydra
 from omegaconf import DictConfig
 from vloc_runtime.subcommands import CommandError
 
-from vloc_train.export.onnx_export import export_onnx, max_stride, parse_image_size, verify_onnx
+from vloc_train.export.onnx_export import export_onnx, max_stride, onnx_difference, parse_image_size
 from vloc_train.lit.base import load_module_from_checkpoint, read_checkpoint
 from vloc_train.run import errors, provenance, spine
 
@@ -44,11 +46,14 @@ def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -
     }  # fmt: skip
     image_size = parse_image_size(settings.get("imgsz"), max_stride(module))
     result = export_onnx(module, target, opset=int(settings.opset), exported_from=exported_from, image_size=image_size)
-    max_abs_diff = verify_onnx(module, result.path, batches=int(settings.verify_batches), batch_size=int(settings.verify_batch_size))
+    max_abs_diff, scaled_diff = onnx_difference(module, result.path, batches=int(settings.verify_batches), batch_size=int(settings.verify_batch_size))
     print(f"exported {result.path} ({result.path.stat().st_size / 1e6:.2f} MB, task {module.task}, input {result.metadata['input_size']}); "
-          f"onnxruntime vs PyTorch max abs diff {max_abs_diff:.3e}")  # fmt: skip
-    if max_abs_diff > float(settings.tolerance):
-        raise CommandError(f"{result.path}: onnxruntime differs from PyTorch by {max_abs_diff:.3e} > tolerance {settings.tolerance}")
+          f"onnxruntime vs PyTorch max abs diff {max_abs_diff:.3e} ({scaled_diff:.3e} of the output's magnitude)")  # fmt: skip
+    if scaled_diff > float(settings.tolerance):
+        raise CommandError(
+            f"{result.path}: onnxruntime differs from PyTorch by {max_abs_diff:.3e}, {scaled_diff:.3e} of the output's "
+            f"magnitude > export.tolerance {settings.tolerance}"
+        )
     return result.path
 
 

@@ -147,14 +147,19 @@ def export_onnx(
 
 
 @torch.no_grad()
-def verify_onnx(
+def onnx_difference(
     module: VlocModule, path: str | Path, batches: int = 3, batch_size: int = 2, seed: int = 0
-) -> float:
-    """Max |torch - onnxruntime| over all outputs on fresh random inputs (batch != export batch)."""
+) -> tuple[float, float]:
+    """(max |torch - onnxruntime|, the same scaled per output by max(1, its largest |torch| value)).
+
+    Fresh random inputs, a batch size other than the export's. The scaled figure is what a
+    tolerance should judge: float32 rounding grows with magnitude, and trained networks emit
+    box coordinates in pixels and segmentation logits in the tens, next to scores near 1.
+    """
     onnx_model = load_onnx(path, module.task)
     network, example = _export_network(module, onnx_model.input_size)
     generator = torch.Generator().manual_seed(seed)
-    worst = 0.0
+    worst, worst_scaled = 0.0, 0.0
     for _ in range(batches):
         inputs = torch.rand((batch_size, *example.shape[1:]), generator=generator, dtype=example.dtype)
         expected = network(inputs)
@@ -163,11 +168,20 @@ def verify_onnx(
         if len(actual) != len(expected_list):
             raise CommandError(f"{path}: onnxruntime gives {len(actual)} outputs, PyTorch {len(expected_list)}")
         for reference, candidate in zip(expected_list, actual, strict=True):
-            reference_array = reference.detach().cpu().numpy()
+            reference_array = reference.detach().cpu().numpy().astype(np.float64)
             if reference_array.shape != candidate.shape:
                 raise CommandError(f"{path}: output shape {candidate.shape} from onnxruntime, {reference_array.shape} from PyTorch")
-            worst = max(worst, float(np.max(np.abs(reference_array.astype(np.float64) - candidate.astype(np.float64)), initial=0.0)))
-    return worst
+            difference = float(np.max(np.abs(reference_array - candidate.astype(np.float64)), initial=0.0))
+            magnitude = max(1.0, float(np.max(np.abs(reference_array), initial=0.0)))
+            worst, worst_scaled = max(worst, difference), max(worst_scaled, difference / magnitude)
+    return worst, worst_scaled
+
+
+def verify_onnx(
+    module: VlocModule, path: str | Path, batches: int = 3, batch_size: int = 2, seed: int = 0
+) -> float:
+    """Max |torch - onnxruntime| over all outputs on fresh random inputs (batch != export batch)."""
+    return onnx_difference(module, path, batches, batch_size, seed)[0]
 
 
 def describe(metadata: dict[str, Any]) -> str:
