@@ -131,3 +131,88 @@ def test_vloc_export_imgsz(tmp_path):
     code, _, stderr = inprocess(export_cli.main, [f"ckpt_path={checkpoint}", f"export.out={tmp_path / 'bad.onnx'}", "export.imgsz=[100,128]"], tmp_path)
     assert code == 2 and "export.imgsz [100, 128]: 100 is not a positive multiple of the network's largest stride 16" in stderr
     assert not (tmp_path / "bad.onnx").exists()
+
+
+def letterboxed_batch(metas: list[dict], size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Images letterboxed by the runtime to ``size`` (h, w) and their targets [image, cls, cx, cy, w, h] normalised to it."""
+    height, width = size
+    images, targets = [], []
+    for index, meta in enumerate(metas):
+        padded, info = letterbox(cv2.imread(meta["path"]), size)
+        images.append(torch.from_numpy(np.ascontiguousarray(padded[:, :, ::-1].transpose(2, 0, 1))).float() / 255.0)
+        b = meta["boxes_xyxy"] * info.scale + [info.pad_x, info.pad_y, info.pad_x, info.pad_y]
+        xywh = np.stack(((b[:, 0] + b[:, 2]) / 2 / width, (b[:, 1] + b[:, 3]) / 2 / height, (b[:, 2] - b[:, 0]) / width, (b[:, 3] - b[:, 1]) / height), 1)
+        targets.append(torch.from_numpy(np.concatenate((np.full((len(b), 1), index), meta["class_ids"].reshape(-1, 1), xywh), 1)).float())
+    return torch.stack(images), torch.cat(targets)
+
+
+def toy_fitted_lightv8n(yaml: Path, sizes: list[tuple[int, int]], steps: int = 300):
+    """A Lightv8n that really finds the toy rectangles, in seconds: random backbone (BN statistics from the images),
+    its prediction convolutions fitted with the training loss to the images letterboxed to each of ``sizes``."""
+    from vloc_train.data.detection_datamodule import DetectionDataModule
+    from vloc_train.lit.detect import DetectionModule
+
+    torch.manual_seed(0)
+    datamodule = DetectionDataModule(str(yaml), imgsz=128, batch_size=6, num_workers=0, validate=False)
+    datamodule.setup("fit")
+    metas = [datamodule.datasets["val"][i][2] for i in range(len(datamodule.datasets["val"]))]
+    module = DetectionModule(num_classes=3, class_names=["red", "green", "blue"], imgsz=128, structure="trim", head="gdetect", channels_last=False)
+    batches = [letterboxed_batch(metas, size) for size in sizes]
+    module.train()
+    for layer in module.modules():
+        if isinstance(layer, torch.nn.BatchNorm2d):
+            layer.momentum = 1.0
+    with torch.no_grad():
+        module.model(batches[0][0])
+    module.eval()
+    head = module.model.head
+    finals = [branch[-1] for branch in (*head.box_branches, *head.class_branches)]
+    levels = len(head.box_branches)
+
+    def final_inputs(images: torch.Tensor) -> list[torch.Tensor]:
+        captured: dict[int, torch.Tensor] = {}
+        hooks = [conv.register_forward_hook(lambda _m, inputs, _o, i=i: captured.__setitem__(i, inputs[0].detach())) for i, conv in enumerate(finals)]
+        with torch.no_grad():
+            module.model(images)
+        for hook in hooks:
+            hook.remove()
+        return [captured[i] for i in range(len(finals))]
+
+    features = [(final_inputs(images), targets) for images, targets in batches]
+    optimiser = torch.optim.Adam([p for conv in finals for p in conv.parameters()], lr=3e-2)
+    for _ in range(steps):
+        loss = 0.0
+        for inputs, targets in features:
+            raw = [torch.cat((finals[level](inputs[level]), finals[levels + level](inputs[levels + level])), 1) for level in range(levels)]
+            loss = loss + module.criterion(raw, targets)[0]
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+    return module.eval(), metas
+
+
+def test_rect_export_finds_what_the_square_export_finds(tmp_path_factory):
+    """A 96 x 128 export of a toy-fitted detector gives the 128 x 128 export's detections (and both the labels)."""
+    root = tmp_path_factory.mktemp("fitted")
+    yaml = make_toy_yolo_dataset(root, {"train": 1, "val": 6})
+    module, metas = toy_fitted_lightv8n(yaml, [(128, 128), (96, 128)])
+    square = Detector(load_onnx(export_onnx(module, root / "square.onnx").path, "detect"), conf_threshold=0.5)
+    rect = Detector(load_onnx(export_onnx(module, root / "rect.onnx", image_size=(96, 128)).path, "detect"), conf_threshold=0.5)
+    assert square.input_size == (128, 128) and rect.input_size == (96, 128)
+    matched_ious, label_ious, total = [], [], 0
+    for meta in metas:
+        image = cv2.imread(meta["path"])
+        from_square, from_rect = square(image), rect(image)
+        total += len(from_square)
+        assert len(from_rect) == len(from_square)
+        ious = box_iou(from_square.boxes_xyxy, from_rect.boxes_xyxy)
+        ious[from_square.class_ids[:, None] != from_rect.class_ids[None, :]] = -1
+        taken = np.zeros(len(from_rect), bool)
+        for row in np.argsort(-from_square.scores, kind="stable"):
+            free = np.where(taken, -1.0, ious[row])
+            taken[int(np.argmax(free))] = True
+            matched_ious.append(float(free.max()))
+        label_ious += box_iou(from_rect.boxes_xyxy, meta["boxes_xyxy"]).max(1).tolist()
+    assert total >= len(metas)  # the fitted model finds the rectangles...
+    assert np.median(label_ious) >= 0.9  # ...where they are
+    assert min(matched_ious) >= 0.8 and np.mean(matched_ious) >= 0.9, matched_ious
