@@ -9,6 +9,11 @@ Run the rows first (CPU variants shown; drop ``_cpu`` for the paper-scale config
     vloc-train experiment=yolov5s_psp_camvid_cpu        # the real-data (CamVid) figure
     python scripts/table2_segmentation.py --suffix _cpu [--out table2.md]
 
+or as one sweep, then point the script at the sweep's folder(s)::
+
+    vloc-train -m experiment=yolov5s_psp_cpu,yolov5s_deeplabv3p_cpu,yolov5s_bisenetv2_cpu,yolov5s_cpu,yolov5n_cpu,yolov5s_psp_camvid_cpu
+    python scripts/table2_segmentation.py --suffix _cpu multirun/<date>/<time> [more folders or metrics.json files]
+
 The paper trained on COCO and evaluated on KITTI; our rows train and test on the synthetic
 aerial set (and CamVid), so only the ordering of the heads is comparable, not the values.
 """
@@ -32,18 +37,24 @@ CAMVID_ROW = ("yolov5s_psp_camvid", "PSPNet (CamVid, seg only)", None, "real dat
 STANDALONE = "Standalone ResNet-101 rows of the paper: DeepLabV3+ 59.7, PSPNet 68.6, BiSeNetV2 68.4 mIoU."
 
 
-def newest_metrics(outputs: Path, experiment: str) -> tuple[dict | None, Path | None]:
-    runs = sorted((outputs / "segment" / experiment).glob("*/metrics.json"), key=lambda p: p.stat().st_mtime)
-    if not runs:
+def newest_metrics(outputs: Path, experiment: str, runs: list[Path] | None = None) -> tuple[dict | None, Path | None]:
+    """The newest metrics.json of ``experiment``: among ``runs`` (files or folders) if given, else under outputs/segment/."""
+    if runs:
+        files = [f for run in runs for f in ([run] if run.is_file() else run.rglob("metrics.json"))]
+        files = [f for f in files if json.loads(f.read_text()).get("experiment") == experiment]
+    else:
+        files = list((outputs / "segment" / experiment).glob("*/metrics.json"))
+    if not files:
         return None, None
-    return json.loads(runs[-1].read_text()), runs[-1].parent
+    newest = max(files, key=lambda p: p.stat().st_mtime)
+    return json.loads(newest.read_text()), newest.parent
 
 
 def _pct(value) -> str:
     return f"{100 * float(value):.1f}" if value is not None else "-"
 
 
-def build_table(outputs: Path, suffix: str, include_camvid: bool = True) -> str:
+def build_table(outputs: Path, suffix: str, include_camvid: bool = True, runs: list[Path] | None = None) -> str:
     lines = [
         "| row | segmentation head | paper mIoU (%) | our test mIoU (%) | pixel acc (%) | mAP50 (%) | mAP50-95 (%) | params (M) | GFLOPs | note | run |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
@@ -51,7 +62,7 @@ def build_table(outputs: Path, suffix: str, include_camvid: bool = True) -> str:
     rows = ROWS + ([CAMVID_ROW] if include_camvid else [])
     for experiment, head, paper, note in rows:
         name = experiment + suffix
-        metrics, run = newest_metrics(outputs, name)
+        metrics, run = newest_metrics(outputs, name, runs)
         if metrics is None:
             lines.append(f"| {name} | {head} | {paper if paper is not None else '-'} | not run | | | | | | {note} | |")
             continue
@@ -72,12 +83,16 @@ def build_table(outputs: Path, suffix: str, include_camvid: bool = True) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.split("\n\n", 1)[1],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", type=Path, nargs="*", help="sweep folders or metrics.json files (default: the newest run of each row under --outputs)")
     parser.add_argument("--outputs", type=Path, default=Path("outputs"), help="the runs' root (default: outputs)")
     parser.add_argument("--suffix", default="", help="experiment-name suffix, e.g. _cpu for the CPU-sized rows")
     parser.add_argument("--no-camvid", action="store_true", help="leave out the CamVid row")
     parser.add_argument("--out", type=Path, default=None, help="also write the Markdown here")
     args = parser.parse_args(argv)
-    table = build_table(args.outputs, args.suffix, not args.no_camvid)
+    missing = [str(run) for run in args.runs if not run.exists()]
+    if missing:
+        parser.error(f"no such file or folder: {', '.join(missing)}")
+    table = build_table(args.outputs, args.suffix, not args.no_camvid, args.runs)
     print(table, end="")
     if args.out is not None:
         from vloc_runtime.formats import atomic_write_text
