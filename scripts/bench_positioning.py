@@ -115,7 +115,7 @@ def bench_model(
     iterations: int,
     threads: int = 2,
 ) -> dict:
-    model = load_onnx(path, "detect")
+    model = load_onnx(path, "detect", threads=threads)  # onnxruntime ignores OMP_NUM_THREADS: set its pool
     pipeline = PositioningPipeline(Detector(model), positioner)
     stages: dict[str, list[float]] = {"pre": [], "infer": [], "post": [], "pnp": []}
     statuses: dict[str, int] = {}
