@@ -64,3 +64,14 @@ def test_missing_or_empty_calibration_folder_is_named(exported, tmp_path):
         quantize_int8(fp32, tmp_path / "x.onnx", tmp_path / "empty")
     assert not (tmp_path / "x.onnx").exists()
 
+
+
+def test_bench_sizes_are_square_or_height_by_width():
+    import argparse
+
+    from bench_positioning import parse_size
+
+    assert parse_size("320") == (320, 320) and parse_size("256x320") == (256, 320) and parse_size("480X640") == (480, 640)
+    for bad in ("0", "x320", "256x320x3", "big"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_size(bad)
