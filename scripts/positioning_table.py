@@ -15,7 +15,8 @@ Rows (every one on the same images, camera.yaml and markers.csv):
 - ``oracle corners``: the labelled corners themselves (the floor set by PnP and labels).
 - ``jittered boxes N%``: ground-truth boxes with each edge moved by Gaussian noise of N %
   of the box size (``--box-jitter``), a stand-in for a detector's box imprecision.
-- for each ``--detector NAME=FILE``: its boxes with box-centre and with refined keypoints.
+- for each ``--detector NAME=FILE``: its boxes with box-centre and with refined keypoints (marker ids
+  read from the printed bits), and, when the bits are known, refined with the detector's classes as ids.
 
 Per row: mean absolute error per axis (cm, as seed 002 Tables 8-9), mean 3D error and the
 share of frames localised, overall and per camera angle and altitude (from
@@ -116,6 +117,9 @@ def run_rows(
         mode: MarkerPositioner(camera, markers, mode, patterns=patterns)
         for mode in ("box-centre", "refined", "label-corners")
     }
+    # The detector rows twice when the markers' bits are known: ids read from the bits, and the detector's classes.
+    detector_modes = ["box-centre", "refined"] + (["refined, detector ids"] if patterns else [])
+    positioners["refined, detector ids"] = MarkerPositioner(camera, markers, "refined", patterns=patterns, identify_markers=False)
 
     rows: dict[str, list[PoseEstimate]] = {
         "oracle boxes / box-centre": [],
@@ -137,7 +141,7 @@ def run_rows(
         for name, path in detectors.items():
             model = load_onnx(path, "detect")
             pipelines[name] = Detector(model)
-            for mode in ("box-centre", "refined"):
+            for mode in detector_modes:
                 rows[f"{name} / {mode}"] = []
                 sources[f"{name} / {mode}"] = {
                     "source": str(path),
@@ -167,7 +171,7 @@ def run_rows(
         for name, detector in pipelines.items():
             found = detector(image)
             observations = observations_from_detections(found.boxes_xyxy, found.scores, found.class_ids)
-            for mode in ("box-centre", "refined"):
+            for mode in detector_modes:
                 rows[f"{name} / {mode}"].append(positioners[mode].estimate(observations, image))
     results = {}
     for name, estimates in rows.items():

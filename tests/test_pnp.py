@@ -452,29 +452,39 @@ def test_positioning_runs_where_torch_cannot_be_imported(tmp_path: Path) -> None
     assert json.loads(result.stdout)["status_counts"] == {"ok": 1}
 
 
-def test_printed_data_bits_fix_the_corner_order_of_a_single_marker(tmp_path: Path) -> None:
-    """A 4x4-bit marker rendered with a known pose: its bits give the first corner, so one marker gives a pose."""
-    from vloc_runtime.positioning import decode_corner_shift, read_marker_patterns
-
-    bits = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
-    sheet = np.full((8, 8), 240, np.uint8)
-    sheet[1:7, 1:7] = 15
-    sheet[2:6, 2:6] = np.where(bits == 1, 240, 15)
-    sheet = cv2.resize(sheet, (400, 400), interpolation=cv2.INTER_NEAREST)
+def render_single_marker(bits: np.ndarray):
+    """A marker with data ``bits`` on grey ground, seen from a known pose: (grey image, camera, marker, pose, box, corners)."""
+    n = bits.shape[0]
+    cells = n + 4  # quiet zone, black border, n data cells, border, quiet zone
+    sheet = np.full((cells, cells), 240, np.uint8)
+    sheet[1 : cells - 1, 1 : cells - 1] = 15
+    sheet[2 : cells - 2, 2 : cells - 2] = np.where(bits == 1, 240, 15)
+    scale = 400 // cells
+    sheet = cv2.resize(sheet, (cells * scale, cells * scale), interpolation=cv2.INTER_NEAREST)
     marker = Marker(0, 0.0, 0.0, 0.0, 0.6, 30.0)
     camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
     pose = look_at(np.array([0.5, -0.8, 2.0]), np.array([0.0, 0.0, 0.0]))
     rvec, tvec = camera_to_world_to_rvec_tvec(pose)
     corners, _ = cv2.projectPoints(marker.corners_world(), rvec, tvec, camera.camera_matrix, None)
     corners = corners.reshape(4, 2)
-    # Sheet pixels of the black square's corners (the 6x6-cell square inside the 8x8 sheet).
-    source = np.float32([[50, 50], [350, 50], [350, 350], [50, 350]])
+    # Sheet pixels of the black square's corners (inside the one-cell quiet zone).
+    low, high = scale, (cells - 1) * scale
+    source = np.float32([[low, low], [high, low], [high, high], [low, high]])
     homography = cv2.getPerspectiveTransform(source - 0.5, corners.astype(np.float32))
     ground = np.full((480, 640), 120, np.uint8)
     warped = cv2.warpPerspective(sheet, homography, (640, 480), flags=cv2.INTER_AREA, borderValue=0)
     mask = cv2.warpPerspective(np.full_like(sheet, 255), homography, (640, 480), flags=cv2.INTER_NEAREST)
     grey = np.where(mask > 0, warped, ground).astype(np.uint8)
     box = np.r_[corners.min(axis=0), corners.max(axis=0)]
+    return grey, camera, marker, pose, box, corners
+
+
+def test_printed_data_bits_fix_the_corner_order_of_a_single_marker(tmp_path: Path) -> None:
+    """A 4x4-bit marker rendered with a known pose: its bits give the first corner, so one marker gives a pose."""
+    from vloc_runtime.positioning import decode_corner_shift, read_marker_patterns
+
+    bits = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
+    grey, camera, marker, pose, box, corners = render_single_marker(bits)
     quad = refine_marker_quad(grey, box)
     assert quad is not None
     shift = decode_corner_shift(grey, quad, bits)
@@ -490,3 +500,23 @@ def test_printed_data_bits_fix_the_corner_order_of_a_single_marker(tmp_path: Pat
     (tmp_path / "bad.json").write_text(json.dumps({"patterns": {"0": [[0, 2], [1, 1]]}}))
     with pytest.raises(ValueError, match="square grid of 0/1 bits"):
         read_marker_patterns(tmp_path / "bad.json")
+
+
+def test_the_printed_bits_correct_a_misclassified_marker() -> None:
+    """The detector calls marker 0 'marker 1': its bits say 0, so the pose is marker 0's; trusting the class is not."""
+    from vloc_runtime.positioning import decode_marker
+
+    bits_0 = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
+    bits_1 = np.array([[0, 1, 1, 0], [1, 1, 0, 0], [0, 1, 0, 1], [1, 1, 1, 0]], np.uint8)
+    grey, camera, marker, pose, box, _ = render_single_marker(bits_0)
+    other = Marker(1, 5.0, 3.0, 0.0, 0.6, 0.0)
+    patterns = {0: bits_0, 1: bits_1}
+    quad = refine_marker_quad(grey, box)
+    assert decode_marker(grey, quad, patterns)[0] == 0
+    wrong_class = [MarkerObservation(1, box)]
+    positioner = MarkerPositioner(camera, {0: marker, 1: other}, "refined", patterns=patterns)
+    estimate = positioner.estimate(wrong_class, cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR))
+    assert estimate.status == STATUS_OK and estimate.markers_used == [0]
+    assert np.linalg.norm(estimate.position - pose[:3, 3]) < 0.03 and "1->0" in estimate.message
+    trusting = MarkerPositioner(camera, {0: marker, 1: other}, "refined", patterns=patterns, identify_markers=False)
+    assert trusting.estimate(wrong_class, grey).status == STATUS_AMBIGUOUS  # marker 1's bits do not match

@@ -15,10 +15,13 @@ Keypoint sources (``keypoints=``):
   across it give the mid-level crossing to a fraction of a pixel, a line is fitted to them
   in undistorted pixels, and the corners are the line intersections mapped back through
   the distortion. Its 4 corners and the diagonal intersection (the exact projective image
-  of the centre) give 5 points per marker. The runtime does not decode the pattern, so
-  each marker's corner labelling (one of 4 cyclic shifts) comes from the geometry: a
-  first pose from the marker centres (4+ markers) or, with 2-3 markers, each of the 4
-  labellings of the largest marker, whose own pose predicts the others'.
+  of the centre) give 5 points per marker. With the markers' printed bits (``patterns``)
+  the data cells are read through the fitted square: a clear match gives the corner order
+  and the marker's id (a detector that confuses two markers is corrected; its class stays
+  where the bits are illegible). Otherwise each marker's corner labelling (one of 4 cyclic
+  shifts) comes from the geometry: a first pose from the marker centres (4+ markers) or,
+  with 2-3 markers, each of the 4 labellings of the largest marker, whose own pose
+  predicts the others'.
 - ``label-corners``: the 4 corners + centre given with the observation (ground-truth
   labels or a keypoint head), in the documented order; isolates geometry.
 
@@ -36,7 +39,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -80,6 +83,7 @@ class MarkerObservation:
     box_xyxy: np.ndarray
     score: float = 1.0
     keypoints: np.ndarray | None = None  # (5, 2) pixels, documented corner order, then the centre
+    detected_id: int | None = None  # the detector's class when the printed pattern showed another id
 
 
 @dataclass
@@ -415,22 +419,19 @@ def read_marker_patterns(path: str | Path) -> dict[int, np.ndarray]:
     return patterns
 
 
-def decode_corner_shift(grey: np.ndarray, quad: np.ndarray, bits: np.ndarray) -> int | None:
-    """Which of ``quad``'s corners is the marker's first corner, read from its printed data cells.
+def _read_data_cells(grey: np.ndarray, quad: np.ndarray, n: int) -> list[np.ndarray] | None:
+    """The n x n data cells inside ``quad`` read as bits (True = white), once per corner labelling.
 
-    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits);
-    each data cell's centre is sampled through the homography of each of the 4 labellings
-    and compared with ``bits``. Returns the shift only when one labelling matches clearly
-    (at most 1 wrong bit, 3 fewer than any other); small or blurred markers return None.
+    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits); each
+    data cell's centre is sampled through the homography of each of the 4 cyclic labellings.
+    None when the cells show no contrast (a small or blurred marker cannot be read).
     """
-    n = bits.shape[0]
     cells = n + 2
     canonical = np.float32([[0, 0], [cells, 0], [cells, cells], [0, cells]])
     centres = np.array([[c + 1.5, r + 1.5] for r in range(n) for c in range(n)], dtype=np.float32).reshape(
         -1, 1, 2
     )
-    expected = bits.reshape(-1)
-    mismatches = []
+    readings = []
     for shift in range(4):
         homography = cv2.getPerspectiveTransform(canonical, np.roll(quad, -shift, axis=0).astype(np.float32))
         points = cv2.perspectiveTransform(centres, homography).reshape(-1, 2)
@@ -440,13 +441,42 @@ def decode_corner_shift(grey: np.ndarray, quad: np.ndarray, bits: np.ndarray) ->
         ).reshape(-1).astype(np.float64)  # fmt: skip
         low, high = samples.min(), samples.max()
         if high - low < 30:
-            return None  # no contrast between the cells: cannot read them
-        mismatches.append(int(np.sum((samples > (low + high) / 2) != expected.astype(bool))))
-    order = np.argsort(mismatches)
-    best, second = mismatches[order[0]], mismatches[order[1]]
+            return None
+        readings.append(samples > (low + high) / 2)
+    return readings
+
+
+def decode_marker(grey: np.ndarray, quad: np.ndarray, patterns: dict[int, np.ndarray]) -> tuple[int, int] | None:
+    """(marker id, corner shift) read from the printed data cells inside ``quad``.
+
+    Every (id, labelling) pair is compared with the image; the answer is given only when one
+    pair matches clearly: at most 1 wrong bit, and every other pair at least 3 bits worse.
+    Patterns that are rotations of each other, small or blurred markers return None.
+    """
+    candidates: list[tuple[int, int, int]] = []  # (wrong bits, id, shift)
+    sizes = sorted({bits.shape[0] for bits in patterns.values()})
+    for n in sizes:
+        readings = _read_data_cells(grey, quad, n)
+        if readings is None:
+            continue
+        for marker_id, bits in patterns.items():
+            if bits.shape[0] != n:
+                continue
+            expected = bits.reshape(-1).astype(bool)
+            candidates.extend((int(np.sum(reading != expected)), marker_id, shift) for shift, reading in enumerate(readings))
+    if len(candidates) < 2:
+        return None
+    candidates.sort()
+    (best, marker_id, shift), (second, _, _) = candidates[0], candidates[1]
     if best <= 1 and second >= best + 3:
-        return int(order[0])
+        return marker_id, shift
     return None
+
+
+def decode_corner_shift(grey: np.ndarray, quad: np.ndarray, bits: np.ndarray) -> int | None:
+    """Which of ``quad``'s corners is the marker's first corner, read from its printed data cells (see decode_marker)."""
+    decoded = decode_marker(grey, quad, {0: bits})
+    return None if decoded is None else decoded[1]
 
 
 @dataclass(frozen=True)
@@ -471,6 +501,7 @@ class MarkerPositioner:
         outlier_marker_px: float = 3.0,
         max_reprojection_px: float = 3.0,
         patterns: dict[int, np.ndarray] | None = None,
+        identify_markers: bool = True,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -485,12 +516,26 @@ class MarkerPositioner:
         # Printed data bits per marker id: read from the image, they fix each marker's corner
         # order, so a single marker is enough for a pose.
         self.patterns = patterns or {}
+        # With patterns, a detection's marker id is read from its bits where they are legible:
+        # a detector that confuses two markers then costs nothing (its class is kept otherwise).
+        self.identify_markers = identify_markers
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
     # ---- keypoints -------------------------------------------------------------------
 
-    def _marker_points(self, observation: MarkerObservation, grey: np.ndarray | None) -> _MarkerPoints:
+    def _identify(self, observation: MarkerObservation, grey: np.ndarray) -> tuple[MarkerObservation, np.ndarray | None]:
+        """The detection's refined square, and the observation under the id its printed bits show."""
+        quad = refine_marker_quad(grey, np.asarray(observation.box_xyxy, dtype=np.float64), camera=self.camera)
+        if quad is not None:
+            decoded = decode_marker(grey, quad, self.patterns)
+            if decoded is not None and decoded[0] != observation.marker_id and decoded[0] in self.markers:
+                return replace(observation, marker_id=decoded[0], detected_id=observation.marker_id), quad
+        return observation, quad
+
+    def _marker_points(
+        self, observation: MarkerObservation, grey: np.ndarray | None, quads: dict[int, np.ndarray | None] | None = None
+    ) -> _MarkerPoints:
         marker = self.markers[observation.marker_id]
         box = np.asarray(observation.box_xyxy, dtype=np.float64)
         box_centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
@@ -502,7 +547,10 @@ class MarkerPositioner:
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
             return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
         if self.keypoints == "refined" and grey is not None:
-            quad = refine_marker_quad(grey, box, camera=self.camera)
+            if quads is not None and id(observation) in quads:
+                quad = quads[id(observation)]
+            else:
+                quad = refine_marker_quad(grey, box, camera=self.camera)
             if quad is not None:
                 bits = self.patterns.get(marker.id)
                 shift = decode_corner_shift(grey, quad, bits) if bits is not None else None
@@ -641,6 +689,17 @@ class MarkerPositioner:
         """Pose from one frame's marker observations (``image_bgr`` is needed for ``refined`` keypoints)."""
         if not observations:
             return PoseEstimate(STATUS_NO_MARKERS, message="no markers detected")
+        grey = None
+        if image_bgr is not None and self.keypoints == "refined":
+            grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
+        quads: dict[int, np.ndarray | None] = {}
+        if grey is not None and self.patterns and self.identify_markers:
+            identified = []
+            for observation in observations:
+                observation, quads_entry = self._identify(observation, grey)
+                quads[id(observation)] = quads_entry
+                identified.append(observation)
+            observations = identified
         unknown = sorted({o.marker_id for o in observations if o.marker_id not in self.markers})
         # One observation per marker id: a duplicate id is a false detection, keep the most confident.
         by_id: dict[int, MarkerObservation] = {}
@@ -652,11 +711,11 @@ class MarkerPositioner:
         note = f"marker id(s) {unknown} not in markers.csv; ignored" if unknown else ""
         if not by_id:
             return PoseEstimate(STATUS_UNKNOWN_MARKER, message=note, unknown_marker_ids=unknown)
-        grey = None
-        if image_bgr is not None and self.keypoints == "refined":
-            grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
-        points = [self._marker_points(by_id[i], grey) for i in sorted(by_id)]
+        points = [self._marker_points(by_id[i], grey, quads) for i in sorted(by_id)]
         used = [p.marker.id for p in points]
+        relabelled = [f"{by_id[i].detected_id}->{i}" for i in sorted(by_id) if by_id[i].detected_id is not None]
+        if relabelled:
+            note = "; ".join(t for t in (note, f"marker id read from its pattern: {', '.join(relabelled)}") if t)
 
         def degenerate(status: str, message: str) -> PoseEstimate:
             text = "; ".join(t for t in (message, note) if t)

@@ -105,8 +105,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--patterns",
         type=Path,
-        help="marker data bits (JSON, scripts/export_marker_patterns.py): the corner order is read from the image, "
-        "so one marker suffices (default: marker_patterns.json next to --markers, if present)",
+        help="marker data bits (JSON, scripts/export_marker_patterns.py): the corner order and the marker id are read "
+        "from the image, so one marker suffices and a misclassified marker is corrected "
+        "(default: marker_patterns.json next to --markers, if present)",
+    )
+    parser.add_argument(
+        "--trust-detector-ids",
+        action="store_true",
+        help="with --patterns, use the bits for the corner order only and keep the detector's class as the marker id",
     )
     parser.add_argument(
         "--oracle-labels", type=Path, metavar="DIR", help="YOLO labels to use instead of the detector's boxes"
@@ -248,6 +254,7 @@ def run(args: argparse.Namespace) -> dict:
         ransac_threshold_px=args.ransac_threshold,
         max_reprojection_px=args.max_reprojection,
         patterns=patterns,
+        identify_markers=not args.trust_detector_ids,
     )
     pipeline = (
         PositioningPipeline(make_detector(args.model, args.score_threshold), positioner)
