@@ -419,31 +419,31 @@ def read_marker_patterns(path: str | Path) -> dict[int, np.ndarray]:
     return patterns
 
 
-def _read_data_cells(grey: np.ndarray, quad: np.ndarray, n: int) -> list[np.ndarray] | None:
-    """The n x n data cells inside ``quad`` read as bits (True = white), once per corner labelling.
+def _read_data_cells(grey: np.ndarray, quad: np.ndarray, n: int) -> np.ndarray | None:
+    """The n x n data cells inside ``quad`` read as bits (True = white), one (n, n) grid per corner labelling.
 
-    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits); each
-    data cell's centre is sampled through the homography of each of the 4 cyclic labellings.
-    None when the cells show no contrast (a small or blurred marker cannot be read).
+    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits) and
+    each data cell's centre is sampled through the homography of the labelling that starts at
+    ``quad[0]``. Starting at ``quad[k]`` instead turns the grid k quarter turns, so the other
+    labellings are rotations of the same samples. None when the cells show no contrast (a
+    small or blurred marker cannot be read).
     """
     cells = n + 2
     canonical = np.float32([[0, 0], [cells, 0], [cells, cells], [0, cells]])
     centres = np.array([[c + 1.5, r + 1.5] for r in range(n) for c in range(n)], dtype=np.float32).reshape(
         -1, 1, 2
     )
-    readings = []
-    for shift in range(4):
-        homography = cv2.getPerspectiveTransform(canonical, np.roll(quad, -shift, axis=0).astype(np.float32))
-        points = cv2.perspectiveTransform(centres, homography).reshape(-1, 2)
-        samples = cv2.remap(
-            grey, points[:, 0:1].astype(np.float32), points[:, 1:2].astype(np.float32), cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_REPLICATE,
-        ).reshape(-1).astype(np.float64)  # fmt: skip
-        low, high = samples.min(), samples.max()
-        if high - low < 30:
-            return None
-        readings.append(samples > (low + high) / 2)
-    return readings
+    homography = cv2.getPerspectiveTransform(canonical, quad.astype(np.float32))
+    points = cv2.perspectiveTransform(centres, homography).reshape(-1, 2)
+    samples = cv2.remap(
+        grey, points[:, 0:1].astype(np.float32), points[:, 1:2].astype(np.float32), cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).reshape(n, n).astype(np.float64)  # fmt: skip
+    low, high = samples.min(), samples.max()
+    if high - low < 30:
+        return None
+    grid = samples > (low + high) / 2
+    return np.stack([np.rot90(grid, shift) for shift in range(4)])
 
 
 def decode_marker(grey: np.ndarray, quad: np.ndarray, patterns: dict[int, np.ndarray]) -> tuple[int, int] | None:
@@ -453,23 +453,26 @@ def decode_marker(grey: np.ndarray, quad: np.ndarray, patterns: dict[int, np.nda
     pair matches clearly: at most 1 wrong bit, and every other pair at least 3 bits worse.
     Patterns that are rotations of each other, small or blurred markers return None.
     """
-    candidates: list[tuple[int, int, int]] = []  # (wrong bits, id, shift)
-    sizes = sorted({bits.shape[0] for bits in patterns.values()})
-    for n in sizes:
+    wrong_bits, ids, shifts = [], [], []
+    for n in sorted({bits.shape[0] for bits in patterns.values()}):
         readings = _read_data_cells(grey, quad, n)
         if readings is None:
             continue
-        for marker_id, bits in patterns.items():
-            if bits.shape[0] != n:
-                continue
-            expected = bits.reshape(-1).astype(bool)
-            candidates.extend((int(np.sum(reading != expected)), marker_id, shift) for shift, reading in enumerate(readings))
-    if len(candidates) < 2:
+        same_size = [marker_id for marker_id, bits in patterns.items() if bits.shape[0] == n]
+        expected = np.stack([patterns[marker_id].astype(bool) for marker_id in same_size])  # (P, n, n)
+        wrong = np.sum(readings[:, None] != expected[None], axis=(2, 3))  # (4 shifts, P)
+        wrong_bits.append(wrong.ravel())
+        ids.append(np.tile(same_size, 4))
+        shifts.append(np.repeat(np.arange(4), len(same_size)))
+    if not wrong_bits:
         return None
-    candidates.sort()
-    (best, marker_id, shift), (second, _, _) = candidates[0], candidates[1]
+    wrong_all, ids_all, shifts_all = np.concatenate(wrong_bits), np.concatenate(ids), np.concatenate(shifts)
+    if len(wrong_all) < 2:
+        return None
+    order = np.lexsort((shifts_all, ids_all, wrong_all))
+    best, second = wrong_all[order[0]], wrong_all[order[1]]
     if best <= 1 and second >= best + 3:
-        return marker_id, shift
+        return int(ids_all[order[0]]), int(shifts_all[order[0]])
     return None
 
 
@@ -524,17 +527,25 @@ class MarkerPositioner:
 
     # ---- keypoints -------------------------------------------------------------------
 
-    def _identify(self, observation: MarkerObservation, grey: np.ndarray) -> tuple[MarkerObservation, np.ndarray | None]:
-        """The detection's refined square, and the observation under the id its printed bits show."""
+    def _identify(
+        self, observation: MarkerObservation, grey: np.ndarray
+    ) -> tuple[MarkerObservation, tuple[np.ndarray | None, int | None]]:
+        """The detection's refined square and corner shift, and the observation under the id its printed bits show."""
         quad = refine_marker_quad(grey, np.asarray(observation.box_xyxy, dtype=np.float64), camera=self.camera)
-        if quad is not None:
-            decoded = decode_marker(grey, quad, self.patterns)
-            if decoded is not None and decoded[0] != observation.marker_id and decoded[0] in self.markers:
-                return replace(observation, marker_id=decoded[0], detected_id=observation.marker_id), quad
-        return observation, quad
+        if quad is None:
+            return observation, (None, None)
+        decoded = decode_marker(grey, quad, self.patterns)
+        if decoded is None or decoded[0] not in self.markers:
+            return observation, (quad, None)
+        if decoded[0] != observation.marker_id:
+            observation = replace(observation, marker_id=decoded[0], detected_id=observation.marker_id)
+        return observation, (quad, decoded[1])
 
     def _marker_points(
-        self, observation: MarkerObservation, grey: np.ndarray | None, quads: dict[int, np.ndarray | None] | None = None
+        self,
+        observation: MarkerObservation,
+        grey: np.ndarray | None,
+        identified: dict[int, tuple[np.ndarray | None, int | None]] | None = None,
     ) -> _MarkerPoints:
         marker = self.markers[observation.marker_id]
         box = np.asarray(observation.box_xyxy, dtype=np.float64)
@@ -547,13 +558,14 @@ class MarkerPositioner:
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
             return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
         if self.keypoints == "refined" and grey is not None:
-            if quads is not None and id(observation) in quads:
-                quad = quads[id(observation)]
+            if identified and id(observation) in identified:
+                quad, shift = identified[id(observation)]
             else:
-                quad = refine_marker_quad(grey, box, camera=self.camera)
+                quad, shift = refine_marker_quad(grey, box, camera=self.camera), None
             if quad is not None:
-                bits = self.patterns.get(marker.id)
-                shift = decode_corner_shift(grey, quad, bits) if bits is not None else None
+                if shift is None:
+                    bits = self.patterns.get(marker.id)
+                    shift = decode_corner_shift(grey, quad, bits) if bits is not None else None
                 if shift is not None:
                     return _MarkerPoints(
                         marker, diagonal_intersection(quad), np.roll(quad, -shift, axis=0), True
@@ -692,14 +704,15 @@ class MarkerPositioner:
         grey = None
         if image_bgr is not None and self.keypoints == "refined":
             grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
-        quads: dict[int, np.ndarray | None] = {}
+        # The refined square (and shift) of each observation, by object id, so they are computed once.
+        identified: dict[int, tuple[np.ndarray | None, int | None]] = {}
         if grey is not None and self.patterns and self.identify_markers:
-            identified = []
+            relabelled_observations = []
             for observation in observations:
-                observation, quads_entry = self._identify(observation, grey)
-                quads[id(observation)] = quads_entry
-                identified.append(observation)
-            observations = identified
+                observation, square = self._identify(observation, grey)
+                identified[id(observation)] = square
+                relabelled_observations.append(observation)
+            observations = relabelled_observations
         unknown = sorted({o.marker_id for o in observations if o.marker_id not in self.markers})
         # One observation per marker id: a duplicate id is a false detection, keep the most confident.
         by_id: dict[int, MarkerObservation] = {}
@@ -711,7 +724,7 @@ class MarkerPositioner:
         note = f"marker id(s) {unknown} not in markers.csv; ignored" if unknown else ""
         if not by_id:
             return PoseEstimate(STATUS_UNKNOWN_MARKER, message=note, unknown_marker_ids=unknown)
-        points = [self._marker_points(by_id[i], grey, quads) for i in sorted(by_id)]
+        points = [self._marker_points(by_id[i], grey, identified) for i in sorted(by_id)]
         used = [p.marker.id for p in points]
         relabelled = [f"{by_id[i].detected_id}->{i}" for i in sorted(by_id) if by_id[i].detected_id is not None]
         if relabelled:
