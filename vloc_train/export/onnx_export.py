@@ -114,6 +114,8 @@ def _to_onnx_bytes(network: nn.Module, example: torch.Tensor, output_names: list
             torch.onnx.export(
                 network, (example,), buffer, input_names=[INPUT_NAME], output_names=output_names,
                 dynamic_axes=dynamic_axes, opset_version=opset, dynamo=True, verbose=False,
+                # weights inside the model bytes: no <uuid>.data file left in the working directory
+                external_data=False,
             )  # fmt: skip
     return buffer.getvalue()
 
