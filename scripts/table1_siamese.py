@@ -15,10 +15,11 @@ threshold chosen on validation (the paper reports its validation split; pass
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
+
+from vloc_train.run.tables import newest_metrics
 
 ROWS = [
     ("siamese_alexnet", "Siamese AlexNet"),
@@ -33,30 +34,6 @@ PAPER: dict[str, dict[str, float | None]] = {
     "siamese_resnet": {"accuracy": 94.83, "recall": 96.42, "specificity": 92.27, "auc_roc": 0.9859, "size_mb": 98.0},
     "siamese_yolov5": {"accuracy": 93.0, "recall": 94.88, "specificity": 90.53, "auc_roc": 0.9812, "size_mb": 18.0},
 }
-
-
-def find_metrics(paths: list[Path]) -> dict[str, dict]:
-    """Newest metrics.json per Table I row."""
-    found: dict[str, tuple[float, dict]] = {}
-    rows = dict(ROWS)
-    for path in paths:
-        if not path.exists():
-            raise SystemExit(f"table1_siamese: error: {path}: not found")
-        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
-        if not files:
-            print(f"warning: no metrics.json under {path}", file=sys.stderr)
-        for file in files:
-            try:
-                metrics = json.loads(file.read_text())
-            except json.JSONDecodeError as error:
-                raise SystemExit(f"table1_siamese: error: {file}: not valid JSON ({error})") from None
-            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
-            if name not in rows:
-                continue
-            stamp = file.stat().st_mtime
-            if name not in found or stamp > found[name][0]:
-                found[name] = (stamp, {**metrics, "_file": str(file)})
-    return {name: metrics for name, (_, metrics) in found.items()}
 
 
 def _number(value: object) -> float | None:
@@ -116,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stage", choices=("val", "test"), default="test", help="which split's metrics to show (default test)")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown here as well as to stdout")
     args = parser.parse_args(argv)
-    runs = find_metrics(args.paths)
+    runs = newest_metrics(args.paths, ROWS, 'table1_siamese')
     if not runs:
         print("table1_siamese: error: no Siamese Table I runs (siamese_yolov5/resnet/alexnet/googlenet) found", file=sys.stderr)
         return 2

@@ -23,6 +23,8 @@ import json
 import sys
 from pathlib import Path
 
+from vloc_train.run.tables import bench_rows, newest_metrics
+
 ROWS = [
     ("yolov3_tiny", "YOLOv3-tiny"),
     ("yolov5n_markers", "YOLOv5n"),
@@ -42,38 +44,6 @@ PAPER = {
     "+66 FPS over the fastest baseline, -53 % params vs the smallest, 2 MB under the smallest",
 }
 NOT_TRAINED = "not trained"
-
-
-def find_metrics(paths: list[Path]) -> dict[str, dict]:
-    """Newest metrics.json per Table 4 row."""
-    names = dict(ROWS)
-    labels = {label: key for key, label in ROWS}
-    found: dict[str, tuple[float, dict]] = {}
-    for path in paths:
-        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
-        if not files:
-            print(f"warning: no metrics.json under {path}", file=sys.stderr)
-        for file in files:
-            metrics = json.loads(file.read_text())
-            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
-            if name not in names:  # fall back on the row label the experiment puts in its tags
-                name = next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
-            if not name:
-                continue
-            stamp = file.stat().st_mtime
-            if name not in found or stamp > found[name][0]:
-                found[name] = (stamp, {**metrics, "_file": str(file)})
-    return {name: metrics for name, (_, metrics) in found.items()}
-
-
-def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
-    if path is None:
-        return {}
-    rows: dict[str, dict] = {}
-    for row in json.loads(path.read_text()).get("rows", []):
-        if imgsz is None or int(row["imgsz"][0]) == imgsz:
-            rows.setdefault(row["model"], row)
-    return rows
 
 
 def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) -> tuple[str, list[dict]]:
@@ -151,7 +121,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.runs and args.bench is None:
         parser.error("give run folders, --bench, or both")
-    metrics = find_metrics(args.runs)
+    metrics = newest_metrics(args.runs, ROWS, 'table4_baselines')
     table, records = build_table(metrics, bench_rows(args.bench, args.bench_imgsz), args.stage)
     note = (
         f"\n{args.stage} split, nc = 13 (markers). Params unfused (RepVGG branches and BatchNorm separate), fused as deployed; "

@@ -21,6 +21,8 @@ import json
 import sys
 from pathlib import Path
 
+from vloc_train.run.tables import bench_rows, newest_metrics
+
 ROWS = [("yolov8n", "YOLOv8n"), ("wiou_v8n", "WIoU-v8n"), ("gdetect_v8n", "GDetect"), ("trim_v8n", "TrimYOLOv8n"), ("lightv8n", "Lightv8n")]
 # What seed 002 states about each row against YOLOv8n (Table 6 text, Table 5 for the trim structure, conclusion).
 PAPER = {
@@ -30,39 +32,6 @@ PAPER = {
     "trim_v8n": "P -0.3; params -63%, FLOPs -19%, size -62% (Table 5, 2 heads)",
     "lightv8n": "P, R, mAP50, mAP50-95 up; params -72%, FLOPs -41%, size -70% (1.9 MB); 186 FPS (V100)",
 }
-
-
-def find_metrics(paths: list[Path]) -> dict[str, dict]:
-    """Newest metrics.json per ablation row."""
-    found: dict[str, tuple[float, dict]] = {}
-    for path in paths:
-        files = [path] if path.is_file() else sorted(path.rglob("metrics.json"))
-        if not files:
-            print(f"warning: no metrics.json under {path}", file=sys.stderr)
-        for file in files:
-            metrics = json.loads(file.read_text())
-            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
-            if name not in dict(ROWS):  # fall back on the row label the experiment puts in tags
-                labels = {label: key for key, label in ROWS}
-                name = next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
-            if not name:
-                continue
-            stamp = file.stat().st_mtime
-            if name not in found or stamp > found[name][0]:
-                found[name] = (stamp, {**metrics, "_file": str(file)})
-    return {name: metrics for name, (_, metrics) in found.items()}
-
-
-def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
-    if path is None:
-        return {}
-    report = json.loads(path.read_text())
-    rows = {}
-    for row in report.get("rows", []):
-        if imgsz is not None and int(row["imgsz"][0]) != imgsz:
-            continue
-        rows.setdefault(row["model"], row)
-    return rows
 
 
 def percent(value: float | None, reference: float | None) -> str:
@@ -123,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here (default: stdout)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
-    metrics = find_metrics(args.runs)
+    metrics = newest_metrics(args.runs, ROWS, 'table6_ablation')
     if not metrics:
         print("error: no metrics.json of the ablation experiments found", file=sys.stderr)
         return 2
