@@ -37,6 +37,8 @@ from vloc_runtime.formats import atomic_write_text, read_camera_yaml, read_marke
 from vloc_runtime.model import load_onnx
 from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner, PositioningPipeline
 
+from vloc_train.data.synth.markers import dataset_patterns
+
 UNTRAINED = {"lightv8n": ("n", "gdetect", "trim"), "yolov8n": ("n", "detect", "full")}
 
 
@@ -246,7 +248,9 @@ def main(argv: list[str] | None = None) -> int:
 
         camera = CameraModel.from_intrinsics(500, 500, 320, 240, 640, 480)
         markers = {0: Marker(0, 0, 0, 0, 0.5, 0)}
-    positioner = MarkerPositioner(camera, markers, args.keypoints)
+    # The markers' printed bits, as positioning_table.py and `vloc-runtime pnp --patterns` use them.
+    patterns = dataset_patterns(args.data) if args.data.is_dir() else None
+    positioner = MarkerPositioner(camera, markers, args.keypoints, patterns=patterns)
     frames = _frames(args.data if args.data.is_dir() else None, 50, (camera.image_width, camera.image_height))
 
     models = list(args.model)

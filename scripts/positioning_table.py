@@ -50,9 +50,10 @@ from vloc_runtime.positioning import (
     PoseEstimate,
     observations_from_detections,
     read_marker_labels,
-    read_marker_patterns,
 )
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
+
+from vloc_train.data.synth.markers import dataset_patterns
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plot_positioning import plot_positions  # noqa: E402
@@ -71,17 +72,6 @@ def _read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
     from vloc_runtime.commands.pnp import dataset_altitude_levels, read_groups
 
     return read_groups(path, images, dataset_altitude_levels(images[0].parent)) if path.is_file() else {}
-
-
-def _patterns(data: Path) -> dict | None:
-    """The markers' data bits: the dataset's marker_patterns.json, else the synthetic world's code book."""
-    if (data / "marker_patterns.json").is_file():
-        return read_marker_patterns(data / "marker_patterns.json")
-    try:
-        from vloc_train.data.synth.markers import CODEBOOK
-    except ImportError:
-        return None
-    return {marker_id: bits.astype(np.uint8) for marker_id, bits in enumerate(CODEBOOK)}
 
 
 def _trajectory(estimates: list[PoseEstimate]) -> Trajectory:
@@ -112,7 +102,7 @@ def run_rows(
         raise SystemExit(f"{data}/poses/{split}.txt: {len(truth)} poses for {len(images)} images")
     true_positions = truth.positions[: len(images)]
     groups = _read_groups(data / "meta" / f"{split}.csv", images)
-    patterns = _patterns(data)
+    patterns = dataset_patterns(data)
     positioners = {
         mode: MarkerPositioner(camera, markers, mode, patterns=patterns)
         for mode in ("box-centre", "refined", "label-corners")

@@ -9,6 +9,8 @@ so a detector trained on one world recognises the markers of any other.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 MARKER_COUNT = 13
@@ -62,3 +64,13 @@ def marker_sheet(marker_id: int) -> np.ndarray:
 
 def marker_names() -> list[str]:
     return [f"marker_{i:02d}" for i in range(MARKER_COUNT)]
+
+
+def dataset_patterns(data_dir: Path) -> dict[int, np.ndarray]:
+    """Marker id -> printed data bits for a markers dataset: its marker_patterns.json, else this world's code book."""
+    from vloc_runtime.positioning import read_marker_patterns
+
+    path = Path(data_dir) / "marker_patterns.json"
+    if path.is_file():
+        return read_marker_patterns(path)
+    return {marker_id: bits.astype(np.uint8) for marker_id, bits in enumerate(CODEBOOK)}
