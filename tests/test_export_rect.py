@@ -191,27 +191,42 @@ def toy_fitted_lightv8n(yaml: Path, sizes: list[tuple[int, int]], steps: int = 3
     return module.eval(), metas
 
 
+def best_matches(found, candidates) -> list[float]:
+    """For each box of ``found`` (best score first), the IoU of its same-class counterpart in ``candidates``
+    (each counterpart used once; -1 when there is none)."""
+    ious = box_iou(found.boxes_xyxy, candidates.boxes_xyxy)
+    ious[found.class_ids[:, None] != candidates.class_ids[None, :]] = -1
+    taken = np.zeros(len(candidates), bool)
+    matched = []
+    for row in np.argsort(-found.scores, kind="stable"):
+        free = np.where(taken, -1.0, ious[row])
+        if len(free) == 0:
+            matched.append(-1.0)
+            continue
+        taken[int(np.argmax(free))] = True
+        matched.append(float(free.max()))
+    return matched
+
+
 def test_rect_export_finds_what_the_square_export_finds(tmp_path_factory):
-    """A 96 x 128 export of a toy-fitted detector gives the 128 x 128 export's detections (and both the labels)."""
+    """A 96 x 128 export of a toy-fitted detector gives the 128 x 128 export's detections (and both the labels).
+
+    The two inputs are padded differently, so a score near the threshold may fall on either side of it: each
+    export's detections at 0.5 are looked for among the other's at 0.25."""
     root = tmp_path_factory.mktemp("fitted")
     yaml = make_toy_yolo_dataset(root, {"train": 1, "val": 6})
     module, metas = toy_fitted_lightv8n(yaml, [(128, 128), (96, 128)])
-    square = Detector(load_onnx(export_onnx(module, root / "square.onnx").path, "detect"), conf_threshold=0.5)
-    rect = Detector(load_onnx(export_onnx(module, root / "rect.onnx", image_size=(96, 128)).path, "detect"), conf_threshold=0.5)
+    square_model = load_onnx(export_onnx(module, root / "square.onnx").path, "detect")
+    rect_model = load_onnx(export_onnx(module, root / "rect.onnx", image_size=(96, 128)).path, "detect")
+    square, square_lenient = Detector(square_model, conf_threshold=0.5), Detector(square_model, conf_threshold=0.25)
+    rect, rect_lenient = Detector(rect_model, conf_threshold=0.5), Detector(rect_model, conf_threshold=0.25)
     assert square.input_size == (128, 128) and rect.input_size == (96, 128)
     matched_ious, label_ious, total = [], [], 0
     for meta in metas:
         image = cv2.imread(meta["path"])
         from_square, from_rect = square(image), rect(image)
         total += len(from_square)
-        assert len(from_rect) == len(from_square)
-        ious = box_iou(from_square.boxes_xyxy, from_rect.boxes_xyxy)
-        ious[from_square.class_ids[:, None] != from_rect.class_ids[None, :]] = -1
-        taken = np.zeros(len(from_rect), bool)
-        for row in np.argsort(-from_square.scores, kind="stable"):
-            free = np.where(taken, -1.0, ious[row])
-            taken[int(np.argmax(free))] = True
-            matched_ious.append(float(free.max()))
+        matched_ious += best_matches(from_square, rect_lenient(image)) + best_matches(from_rect, square_lenient(image))
         label_ious += box_iou(from_rect.boxes_xyxy, meta["boxes_xyxy"]).max(1).tolist()
     assert total >= len(metas)  # the fitted model finds the rectangles...
     assert np.median(label_ious) >= 0.9  # ...where they are
