@@ -19,11 +19,10 @@ states. Ours are at the markers set's nc = 13.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from vloc_train.run.tables import bench_rows, newest_metrics
+from vloc_train.run.tables import bench_rows, emit_table, newest_metrics
 
 ROWS = [
     ("yolov3_tiny", "YOLOv3-tiny"),
@@ -129,15 +128,7 @@ def main(argv: list[str] | None = None) -> int:
         "Paper column: official sizes at nc = 80 and seed 002's statements (V100 GPU, UAVLD).\n"
     )
     text = "# Table 4 (seed 002 detector comparison), reproduced\n\n" + table + note
-    if args.out:
-        args.out.write_text(text)
-    else:
-        print(text)
-    if args.json:
-        args.json.write_text(json.dumps(records, indent=2) + "\n")
-    missing = [label for name, label in ROWS if name not in metrics]
-    if missing:
-        print(f"note: not trained (no metrics.json found): {', '.join(missing)}", file=sys.stderr)
+    emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
     return 0
 
 

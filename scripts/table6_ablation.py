@@ -17,11 +17,10 @@ are not in the text we have); those are printed beside our changes against our Y
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from vloc_train.run.tables import bench_rows, newest_metrics
+from vloc_train.run.tables import bench_rows, emit_table, newest_metrics
 
 ROWS = [("yolov8n", "YOLOv8n"), ("wiou_v8n", "WIoU-v8n"), ("gdetect_v8n", "GDetect"), ("trim_v8n", "TrimYOLOv8n"), ("lightv8n", "Lightv8n")]
 # What seed 002 states about each row against YOLOv8n (Table 6 text, Table 5 for the trim structure, conclusion).
@@ -100,15 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     note = (f"\n{args.stage} split. Params unfused; GFLOPs fused at the bench size (else the training size); FPS = 1000 / (pre + infer + post) "
             "with onnxruntime on CPU. Paper column: seed 002's statements (V100 GPU, UAVLD).\n")
     text = "# Table 6 (seed 002 ablation), reproduced\n\n" + table + note
-    if args.out:
-        args.out.write_text(text)
-    else:
-        print(text)
-    if args.json:
-        args.json.write_text(json.dumps(records, indent=2) + "\n")
-    missing = [label for name, label in ROWS if name not in metrics]
-    if missing:
-        print(f"warning: no run found for {', '.join(missing)}", file=sys.stderr)
+    emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
     return 0
 
 

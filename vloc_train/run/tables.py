@@ -53,3 +53,15 @@ def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
         if imgsz is None or int(row["imgsz"][0]) == imgsz:
             rows.setdefault(row["model"], row)
     return rows
+
+
+def emit_table(text: str, records: list[dict], out: Path | None, json_out: Path | None, missing: Sequence[str]) -> None:
+    """Print the Markdown table (or write it to ``out``), write its records as JSON, and say which rows had no run."""
+    if out:
+        out.write_text(text)
+    else:
+        print(text)
+    if json_out:
+        json_out.write_text(json.dumps(records, indent=2) + "\n")
+    if missing:
+        print(f"warning: no run found (no metrics.json) for {', '.join(missing)}", file=sys.stderr)
