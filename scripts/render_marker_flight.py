@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     from vloc_train.data.synth.camera import camera_pose, default_camera
     from vloc_train.data.synth.io import write_csv, write_png, write_text, write_yaml
     from vloc_train.data.synth.labels import MIN_VISIBLE, format_yolo_pose, marker_labels
-    from vloc_train.data.synth.markers import marker_names
+    from vloc_train.data.synth.markers import marker_names, write_marker_patterns
     from vloc_train.data.synth.presets._common import preset_world, write_camera
     from vloc_train.data.synth.render import render
 
@@ -120,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     write_camera(args.out, camera)
     write_markers_csv(args.out / "markers.csv", world.markers)
+    write_marker_patterns(args.out / "marker_patterns.json")
     write_yaml(args.out / "dataset.yaml", {
         "path": ".", "flight": "images/flight", "nc": len(world.markers), "names": marker_names(), "kpt_shape": [5, 3],
         "altitudes_m": [args.altitude], "tilts_deg": [args.tilt], "world_seed": args.seed, "frames": len(poses),

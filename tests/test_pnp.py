@@ -326,6 +326,20 @@ def test_pnp_command_with_oracle_labels_writes_trajectory_csv_and_metrics(
     assert [r["status"] for r in rows] == ["ok"] * 3 and rows[0]["markers_used"] == "0 1 2 3 4 5"
 
 
+def test_pnp_command_says_when_refined_keypoints_run_without_marker_patterns(
+    tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    _write_scene(tmp_path / "set", POSES, camera)
+    root = tmp_path / "set"
+    common = ["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
+              "--images", str(root / "images" / "test"), "--oracle-labels", str(root / "labels" / "test")]  # fmt: skip
+    assert cli.main([*common, "--keypoints", "refined", "--out", str(tmp_path / "refined")]) == 0
+    assert f"note: no marker patterns ({root / 'marker_patterns.json'} is absent)" in capsys.readouterr().err
+    assert cli.main([*common, "--keypoints", "label-corners", "--out", str(tmp_path / "corners")]) == 0
+    assert "marker patterns" not in capsys.readouterr().err  # the label corners need no bits
+
+
 def test_pnp_command_refuses_a_bad_markers_csv_naming_line_and_field(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:

@@ -17,11 +17,13 @@ import pytest
 import yaml
 from vloc_runtime.formats import read_camera_yaml, read_markers_csv, read_tum
 from vloc_runtime.geometry import camera_to_world_to_rvec_tvec
+from vloc_runtime.positioning import read_marker_patterns
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.cli.data import main as vloc_data
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth import generate
+from vloc_train.data.synth.markers import CODEBOOK
 from vloc_train.data.synth.presets import flight, markers, objects, pairs, segmentation
 from vloc_train.data.synth.world import WorldConfig, build_world
 
@@ -58,6 +60,10 @@ def test_markers_labels_match_markers_csv_projected_with_camera_and_pose(tiny, t
     spec = yaml.safe_load((out / "dataset.yaml").read_text())
     assert spec["nc"] == 13 and len(spec["names"]) == 13 and spec["kpt_shape"] == [5, 3]
     assert sorted(marker_map) == list(range(13))
+    # The printed bits travel with the set, so `vloc-runtime pnp` reads marker ids from the image by default.
+    patterns = read_marker_patterns(out / "marker_patterns.json")
+    assert sorted(patterns) == sorted(marker_map)
+    assert all(np.array_equal(patterns[marker_id], CODEBOOK[marker_id]) for marker_id in patterns)
     assert min(m.size_m for m in marker_map.values()) == pytest.approx(0.3)
     assert max(m.size_m for m in marker_map.values()) == pytest.approx(1.5)
     width, height = camera.image_width, camera.image_height

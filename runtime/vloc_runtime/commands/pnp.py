@@ -241,6 +241,13 @@ def run(args: argparse.Namespace) -> dict:
 
     patterns_path = args.patterns or (args.markers.parent / "marker_patterns.json")
     patterns = read_marker_patterns(patterns_path) if args.patterns or patterns_path.is_file() else None
+    if patterns is None and args.keypoints == "refined":
+        print(
+            f"note: no marker patterns ({patterns_path} is absent): marker ids come from the detector's classes and "
+            "each square's corner order from geometry alone, which localises fewer frames; pass --patterns FILE "
+            "(scripts/export_marker_patterns.py writes the synthetic world's) to read both from the printed bits",
+            file=sys.stderr,
+        )
     unknown_patterns = sorted(set(patterns or {}) - set(markers))
     if unknown_patterns:
         raise CommandError(

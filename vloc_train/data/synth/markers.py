@@ -66,6 +66,25 @@ def marker_names() -> list[str]:
     return [f"marker_{i:02d}" for i in range(MARKER_COUNT)]
 
 
+def write_marker_patterns(path: Path) -> Path:
+    """Write this world's code book as the ``marker_patterns.json`` that ``vloc-runtime pnp`` reads next to markers.csv.
+
+    Row 0 of each grid is the marker's top edge (from its first to its second corner, the documented
+    corner order); 1 = white.
+    """
+    import json
+
+    from vloc_runtime.formats import atomic_write_text
+
+    document = {
+        "description": "vloc synthetic world marker data bits; row 0 = top edge (corner 1 -> corner 2); 1 = white",
+        "border_cells": 1,
+        "patterns": {str(marker_id): bits.astype(int).tolist() for marker_id, bits in enumerate(CODEBOOK)},
+    }
+    atomic_write_text(path, json.dumps(document, indent=1) + "\n")
+    return path
+
+
 def dataset_patterns(data_dir: Path) -> dict[int, np.ndarray]:
     """Marker id -> printed data bits for a markers dataset: its marker_patterns.json, else this world's code book."""
     from vloc_runtime.positioning import read_marker_patterns

@@ -24,7 +24,7 @@ from vloc_train.data.synth.conditions import apply_condition, random_condition
 from vloc_train.data.synth.generate import Progress
 from vloc_train.data.synth.io import BackgroundWriter, write_text, write_yaml
 from vloc_train.data.synth.labels import MIN_VISIBLE, format_voc, format_yolo_pose, marker_labels
-from vloc_train.data.synth.markers import marker_names
+from vloc_train.data.synth.markers import marker_names, write_marker_patterns
 from vloc_train.data.synth.presets._common import (
     SplitSideFiles,
     camera_record,
@@ -79,6 +79,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     side_files.write(out)
     write_camera(out, camera)
     write_markers_csv(out / "markers.csv", world.markers)
+    write_marker_patterns(out / "marker_patterns.json")
     write_yaml(out / "dataset.yaml", {
         **header("markers", seed, size),
         "path": ".",
