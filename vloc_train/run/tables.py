@@ -12,6 +12,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from vloc_runtime.formats import atomic_write_text
+
 
 def newest_metrics(paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables") -> dict[str, dict]:
     """Row name -> the newest metrics.json (by modification time) among ``paths`` (files or folders, searched recursively).
@@ -58,10 +60,10 @@ def bench_rows(path: Path | None, imgsz: int | None) -> dict[str, dict]:
 def emit_table(text: str, records: list[dict], out: Path | None, json_out: Path | None, missing: Sequence[str]) -> None:
     """Print the Markdown table (or write it to ``out``), write its records as JSON, and say which rows had no run."""
     if out:
-        out.write_text(text)
+        atomic_write_text(out, text)
     else:
         print(text)
     if json_out:
-        json_out.write_text(json.dumps(records, indent=2) + "\n")
+        atomic_write_text(json_out, json.dumps(records, indent=2) + "\n")
     if missing:
         print(f"warning: no run found (no metrics.json) for {', '.join(missing)}", file=sys.stderr)
