@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import make_toy_yolo_dataset
+from detection_toy import assert_same_detections, make_toy_yolo_dataset, one_to_one_matches
 from omegaconf import OmegaConf
 from spine_run import inprocess
 from test_runtime_detect import CONF, confident_random_module
@@ -60,14 +60,7 @@ def test_rect_export_gives_the_training_side_detections(tmp_path, toy, structure
         if not len(found):
             continue
         assert found.boxes_xyxy[:, [0, 2]].max() <= image.shape[1] and found.boxes_xyxy[:, [1, 3]].max() <= image.shape[0]
-        ious = box_iou(found.boxes_xyxy, reference[:, :4])
-        ious[found.class_ids[:, None] != reference[None, :, 5].astype(np.int64)] = -1
-        taken = np.zeros(len(reference), bool)
-        for row in np.argsort(-found.scores, kind="stable"):
-            column = int(np.argmax(np.where(taken, -1, ious[row])))
-            assert ious[row, column] >= 0.99, "a runtime detection has no training-side twin"
-            assert abs(found.scores[row] - reference[column, 4]) < 1e-4
-            taken[column] = True
+        assert_same_detections(found, reference, box_iou(found.boxes_xyxy, reference[:, :4]))
         compared += len(found)
     assert compared > 0
 
@@ -192,20 +185,9 @@ def toy_fitted_lightv8n(yaml: Path, sizes: list[tuple[int, int]], steps: int = 3
 
 
 def best_matches(found, candidates) -> list[float]:
-    """For each box of ``found`` (best score first), the IoU of its same-class counterpart in ``candidates``
-    (each counterpart used once; -1 when there is none)."""
+    """For each box of ``found``, the IoU of its same-class counterpart in ``candidates`` (-1 when there is none)."""
     ious = box_iou(found.boxes_xyxy, candidates.boxes_xyxy)
-    ious[found.class_ids[:, None] != candidates.class_ids[None, :]] = -1
-    taken = np.zeros(len(candidates), bool)
-    matched = []
-    for row in np.argsort(-found.scores, kind="stable"):
-        free = np.where(taken, -1.0, ious[row])
-        if len(free) == 0:
-            matched.append(-1.0)
-            continue
-        taken[int(np.argmax(free))] = True
-        matched.append(float(free.max()))
-    return matched
+    return [iou for _, _, iou in one_to_one_matches(ious, found.scores, found.class_ids, candidates.class_ids)]
 
 
 def test_rect_export_finds_what_the_square_export_finds(tmp_path_factory):

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import make_toy_yolo_dataset
+from detection_toy import assert_same_detections, make_toy_yolo_dataset
 from vloc_runtime.cli import main as runtime_main
 from vloc_runtime.detection import (
     Detector,
@@ -77,15 +77,7 @@ def test_runtime_detections_equal_training_predictions(tmp_path, toy, structure,
         found = detector(cv2.imread(meta["path"]))
         assert len(found) == len(reference)
         if len(found):
-            # Order may differ where scores tie to float precision, so match one to one by class and IoU.
-            ious = box_iou(found.boxes_xyxy, reference_boxes)
-            ious[found.class_ids[:, None] != reference[None, :, 5].astype(np.int64)] = -1
-            taken = np.zeros(len(reference), bool)
-            for row in np.argsort(-found.scores, kind="stable"):
-                column = int(np.argmax(np.where(taken, -1, ious[row])))
-                assert ious[row, column] >= 0.99, "a runtime detection has no training-side twin"
-                assert abs(found.scores[row] - reference[column, 4]) < 1e-4
-                taken[column] = True
+            assert_same_detections(found, reference, box_iou(found.boxes_xyxy, reference_boxes))
         compared += len(found)
     assert compared > 0  # the test compared real detections
 

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import make_toy_yolo_dataset
+from detection_toy import assert_same_detections, make_toy_yolo_dataset
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 from vloc_runtime.detection import Detector, LetterboxInfo, box_iou, unletterbox_boxes
@@ -307,13 +307,7 @@ def test_runtime_detections_equal_training_predictions_for_an_anchor_head(tmp_pa
             # boxes clipped flat at the image border have no area (IoU 0 even with themselves): compare corners
             same_corners = np.abs(found.boxes_xyxy[:, None, :] - reference_boxes[None, :, :]).max(-1) < 1e-2
             ious[same_corners] = 1.0
-            ious[found.class_ids[:, None] != reference[None, :, 5].astype(np.int64)] = -1
-            taken = np.zeros(len(reference), bool)
-            for row in np.argsort(-found.scores, kind="stable"):
-                column = int(np.argmax(np.where(taken, -1, ious[row])))
-                assert ious[row, column] >= 0.99, "a runtime detection has no training-side twin"
-                assert abs(found.scores[row] - reference[column, 4]) < 1e-4
-                taken[column] = True
+            assert_same_detections(found, reference, ious)
         compared += len(found)
     assert compared > 0  # the test compared real detections
 
