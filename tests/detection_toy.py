@@ -61,3 +61,16 @@ def assert_same_detections(found, reference: np.ndarray, ious: np.ndarray) -> No
     for row, column, iou in one_to_one_matches(ious, found.scores, found.class_ids, reference[:, 5].astype(np.int64)):
         assert iou >= 0.99, "a runtime detection has no training-side twin"
         assert abs(found.scores[row] - reference[column, 4]) < 1e-4
+
+
+def calibrate_batchnorm(module, images):
+    """Set every BatchNorm's running statistics to those of ``images`` (one forward pass) and return the module in eval mode."""
+    import torch
+
+    module.train()
+    for layer in module.modules():
+        if isinstance(layer, torch.nn.BatchNorm2d):
+            layer.momentum = 1.0
+    with torch.no_grad():
+        module.model(images)
+    return module.eval()

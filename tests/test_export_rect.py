@@ -9,7 +9,12 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import assert_same_detections, make_toy_yolo_dataset, one_to_one_matches
+from detection_toy import (
+    assert_same_detections,
+    calibrate_batchnorm,
+    make_toy_yolo_dataset,
+    one_to_one_matches,
+)
 from omegaconf import OmegaConf
 from spine_run import inprocess
 from test_runtime_detect import CONF, confident_random_module
@@ -151,13 +156,7 @@ def toy_fitted_lightv8n(yaml: Path, sizes: list[tuple[int, int]], steps: int = 3
     metas = [datamodule.datasets["val"][i][2] for i in range(len(datamodule.datasets["val"]))]
     module = DetectionModule(num_classes=3, class_names=["red", "green", "blue"], imgsz=128, structure="trim", head="gdetect", channels_last=False)
     batches = [letterboxed_batch(metas, size) for size in sizes]
-    module.train()
-    for layer in module.modules():
-        if isinstance(layer, torch.nn.BatchNorm2d):
-            layer.momentum = 1.0
-    with torch.no_grad():
-        module.model(batches[0][0])
-    module.eval()
+    calibrate_batchnorm(module, batches[0][0])
     head = module.model.head
     finals = [branch[-1] for branch in (*head.box_branches, *head.class_branches)]
     levels = len(head.box_branches)

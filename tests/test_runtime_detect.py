@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import assert_same_detections, make_toy_yolo_dataset
+from detection_toy import assert_same_detections, calibrate_batchnorm, make_toy_yolo_dataset
 from vloc_runtime.cli import main as runtime_main
 from vloc_runtime.detection import (
     Detector,
@@ -38,13 +38,7 @@ def confident_random_module(structure: str, head: str) -> DetectionModule:
     for branch in module.model.head.class_branches:
         torch.nn.init.normal_(branch[-1].weight, std=0.05)
         torch.nn.init.zeros_(branch[-1].bias)
-    module.train()
-    for layer in module.modules():
-        if isinstance(layer, torch.nn.BatchNorm2d):
-            layer.momentum = 1.0  # running statistics = those of the calibration batch
-    with torch.no_grad():
-        module.model(torch.rand(4, 3, 128, 128))
-    return module.eval()
+    return calibrate_batchnorm(module, torch.rand(4, 3, 128, 128))
 
 
 @pytest.fixture(scope="module")

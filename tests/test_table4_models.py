@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from detection_toy import assert_same_detections, make_toy_yolo_dataset
+from detection_toy import assert_same_detections, calibrate_batchnorm, make_toy_yolo_dataset
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 from vloc_runtime.detection import Detector, LetterboxInfo, box_iou, unletterbox_boxes
@@ -272,13 +272,7 @@ def confident_random_anchor_module() -> DetectionModule:
     for predictor in module.model.head.predictors:
         torch.nn.init.normal_(predictor.weight, std=0.05)
         torch.nn.init.zeros_(predictor.bias)
-    module.train()
-    for layer in module.modules():
-        if isinstance(layer, torch.nn.BatchNorm2d):
-            layer.momentum = 1.0  # running statistics = those of the calibration batch
-    with torch.no_grad():
-        module.model(torch.rand(4, 3, 128, 128))
-    return module.eval()
+    return calibrate_batchnorm(module, torch.rand(4, 3, 128, 128))
 
 
 def test_runtime_detections_equal_training_predictions_for_an_anchor_head(tmp_path):
