@@ -9,7 +9,6 @@ import cv2
 import numpy as np
 import onnx
 import pytest
-import torch
 from detection_toy import make_toy_yolo_dataset
 from test_runtime_detect import confident_random_module
 from vloc_runtime.detection import Detector
@@ -20,8 +19,6 @@ from vloc_train.export.onnx_export import export_onnx
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from bench_deploy import decode_tail, quantize_int8  # noqa: E402
-
-torch.set_num_threads(1)
 
 
 @pytest.fixture(scope="module")

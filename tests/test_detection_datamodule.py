@@ -15,8 +15,6 @@ from vloc_train.data.detection_datamodule import DetectionDataModule, round_imag
 from vloc_train.lit.base import check_checkpoint_task
 from vloc_train.lit.detect import DetectionModule
 
-torch.set_num_threads(2)
-
 
 @pytest.fixture()
 def toy(tmp_path):

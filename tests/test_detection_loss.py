@@ -8,8 +8,6 @@ from vloc_train.losses.detection import DetectionLoss, TaskAlignedAssigner
 from vloc_train.losses.iou import IoULoss, WiseIoULoss
 from vloc_train.models.yolov8 import build_yolov8, make_anchors
 
-torch.set_num_threads(2)
-
 
 def test_assigner_picks_topk_anchors_inside_the_box_with_its_class():
     anchor_points, strides = make_anchors([(8, 8)], [8], torch.device("cpu"), torch.float32)

@@ -25,8 +25,6 @@ from vloc_runtime.subcommands import CommandError
 from vloc_train.cli import export as export_cli
 from vloc_train.export.onnx_export import export_onnx, max_stride, parse_image_size, verify_onnx
 
-torch.set_num_threads(1)
-
 
 @pytest.fixture(scope="module")
 def toy(tmp_path_factory):

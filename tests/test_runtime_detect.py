@@ -27,7 +27,6 @@ from vloc_train.export.onnx_export import export_onnx, onnx_difference, verify_o
 from vloc_train.lit.detect import DetectionModule
 from vloc_train.models import box_ops
 
-torch.set_num_threads(2)
 CONF = 0.6
 
 

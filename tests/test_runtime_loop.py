@@ -16,8 +16,6 @@ import torch
 from vloc_train.export.onnx_export import export_onnx, verify_onnx
 from vloc_train.lit.siamese import SiameseModule
 
-torch.set_num_threads(2)
-
 # Runs vloc-runtime with torch made unimportable: any `import torch` in the runtime fails.
 NO_TORCH = textwrap.dedent(
     """

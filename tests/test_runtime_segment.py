@@ -22,7 +22,6 @@ from vloc_train.lit.segment import SegmentationModule
 sys.path.insert(0, str(Path(__file__).parent))
 from test_segmentation_datamodule import BOX_NAMES, CLASS_NAMES, make_dataset  # noqa: E402
 
-torch.set_num_threads(2)
 INPUT = [64, 96]
 
 

@@ -20,8 +20,6 @@ from vloc_train.models.segmentation import (
 )
 from vloc_train.models.yolov5 import YoloV5
 
-torch.set_num_threads(2)
-
 
 @pytest.mark.parametrize("bins", [1, 2, 3, 6])
 @pytest.mark.parametrize("size", [(8, 8), (13, 20), (32, 29)])

@@ -16,8 +16,6 @@ from vloc_train.lit.segment import SegmentationModule
 sys.path.insert(0, str(Path(__file__).parent))
 from test_segmentation_datamodule import BOX_NAMES, CLASS_NAMES, make_dataset  # noqa: E402
 
-torch.set_num_threads(2)
-
 
 def _trainer(epochs: int, tmp_path: Path, checkpoint: bool = False) -> L.Trainer:
     return L.Trainer(max_epochs=epochs, accelerator="cpu", logger=False, enable_checkpointing=checkpoint,
@@ -42,15 +40,17 @@ def test_fit_learns_fills_dataset_facts_and_reloads_weights_only(tmp_path: Path,
     L.seed_everything(0)
     datamodule = SegmentationDataModule(str(dataset), image_size=[64, 96], batch_size=4, augment=False)
     module = _module()
-    trainer = _trainer(6, tmp_path)
+    # 60 steps: after 12 the result hung on the thread count (mIoU 0.45 on 2 threads, 0.31 on 1, where only
+    # the ground class is found); after 60 both find the squares and discs (0.61 and 0.74).
+    trainer = _trainer(30, tmp_path)
     trainer.fit(module, datamodule)
     # class counts and names came from the dataset and are kept in the hyperparameters
     assert module.hparams.seg_classes == 3 and module.hparams.det_classes == 2
     assert module.hparams.class_names == CLASS_NAMES and module.hparams.box_names == BOX_NAMES
     val = module.final_metrics["val"]
     assert {"miou", "pixel_acc", "iou_ground", "precision", "recall", "map50", "map50_95"} <= set(val)
-    assert val["pixel_acc"] > 0.9  # the ground class alone is ~88% of the pixels; the squares must be found too
-    assert val["miou"] > 0.35
+    assert val["pixel_acc"] > 0.94  # the ground class alone is ~88% of the pixels; the squares must be found too
+    assert val["miou"] > 0.5 and val["iou_square"] > 0.4
     path = tmp_path / "m.ckpt"
     trainer.save_checkpoint(path)
     checkpoint = torch.load(path, weights_only=True)

@@ -16,8 +16,6 @@ from vloc_train.models.siamese import (
     pair_distance,
 )
 
-torch.set_num_threads(2)
-
 
 def test_yolov5_backbone_matches_reference() -> None:
     backbone, channels = build_backbone("yolov5")

@@ -34,8 +34,6 @@ from vloc_train.models.yolov6 import RepVGGBlock, YoloV6, anchor_aided_parameter
 from vloc_train.models.yolov7_tiny import YoloV7Tiny
 from vloc_train.models.yolov8 import DecodedDetector, build_yolov8
 
-torch.set_num_threads(1)
-
 
 def gflops_at_640(model: nn.Module) -> float:
     """GFLOPs of the fused export network at 640 x 640, counted on the meta device."""

@@ -8,8 +8,6 @@ import torch
 from vloc_train.models.blocks import count_parameters, fuse_model
 from vloc_train.models.yolov5 import YoloV5, YoloV5Detect
 
-torch.set_num_threads(1)
-
 
 # ultralytics v6.0 prints the unfused count when it builds a model and the fused count
 # after fuse(): yolov5s 7,235,389 / 7,225,885, yolov5n 1,872,157 / 1,867,405 (nc = 80).

@@ -8,8 +8,6 @@ import torch
 from vloc_train.models.blocks import Conv, GhostConv, count_parameters, fuse_model
 from vloc_train.models.yolov8 import YOLOv8, build_yolov8, dfl_expectation
 
-torch.set_num_threads(2)
-
 
 def test_yolov8n_total_params_match_reference():
     model = build_yolov8(num_classes=80, scale="n")
