@@ -302,17 +302,22 @@ def _write_scene(root: Path, poses: list[np.ndarray], camera: CameraModel) -> No
             writer.writerow([f"{index:06d}.png", tilt, altitude])
 
 
+def _scene_command(tmp_path: Path, poses: list[np.ndarray]) -> tuple[Path, list[str]]:
+    """A rendered scene under ``tmp_path/set`` and the ``pnp`` arguments that read it (camera, markers, images)."""
+    root = tmp_path / "set"
+    _write_scene(root, poses, CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480))
+    return root, ["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
+                  "--images", str(root / "images" / "test")]  # fmt: skip
+
+
 def test_pnp_command_with_oracle_labels_writes_trajectory_csv_and_metrics(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
-    _write_scene(tmp_path / "set", POSES, camera)
-    root = tmp_path / "set"
+    root, command = _scene_command(tmp_path, POSES)
     out = tmp_path / "out"
     code = cli.main(
-        ["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"), "--images", str(root / "images" / "test"),
-         "--oracle-labels", str(root / "labels" / "test"), "--keypoints", "label-corners", "--truth", str(root / "poses" / "test.txt"),
-         "--out", str(out)]
+        [*command, "--oracle-labels", str(root / "labels" / "test"), "--keypoints", "label-corners",
+         "--truth", str(root / "poses" / "test.txt"), "--out", str(out)]
     )  # fmt: skip
     assert code == 0
     report = json.loads(capsys.readouterr().out)
@@ -329,11 +334,8 @@ def test_pnp_command_with_oracle_labels_writes_trajectory_csv_and_metrics(
 def test_pnp_command_says_when_refined_keypoints_run_without_marker_patterns(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
-    _write_scene(tmp_path / "set", POSES, camera)
-    root = tmp_path / "set"
-    common = ["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
-              "--images", str(root / "images" / "test"), "--oracle-labels", str(root / "labels" / "test")]  # fmt: skip
+    root, command = _scene_command(tmp_path, POSES)
+    common = [*command, "--oracle-labels", str(root / "labels" / "test")]
     assert cli.main([*common, "--keypoints", "refined", "--out", str(tmp_path / "refined")]) == 0
     assert f"note: no marker patterns ({root / 'marker_patterns.json'} is absent)" in capsys.readouterr().err
     assert cli.main([*common, "--keypoints", "label-corners", "--out", str(tmp_path / "corners")]) == 0
@@ -343,17 +345,14 @@ def test_pnp_command_says_when_refined_keypoints_run_without_marker_patterns(
 def test_pnp_command_refuses_a_bad_markers_csv_naming_line_and_field(
     tmp_path: Path, capsys: pytest.CaptureFixture
 ) -> None:
-    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
-    _write_scene(tmp_path / "set", POSES[:1], camera)
-    root = tmp_path / "set"
+    root, command = _scene_command(tmp_path, POSES[:1])
+    command += ["--oracle-labels", str(root / "labels" / "test"), "--out", str(tmp_path / "o")]
     (root / "markers.csv").write_text("id,x,y,z,size_m,yaw_deg\n0,0,0,0,0.5,0\n1,2,zero,0,0.5,0\n")
-    code = cli.main(["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
-                     "--images", str(root / "images" / "test"), "--oracle-labels", str(root / "labels" / "test"), "--out", str(tmp_path / "o")])  # fmt: skip
+    code = cli.main(command)
     err = capsys.readouterr().err
     assert code == 2 and "markers.csv:3" in err and "field y" in err
     (root / "camera.yaml").write_text("%YAML:1.0\n---\nimage_width: 640\n")
-    code = cli.main(["pnp", "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
-                     "--images", str(root / "images" / "test"), "--oracle-labels", str(root / "labels" / "test"), "--out", str(tmp_path / "o")])  # fmt: skip
+    code = cli.main(command)
     assert code == 2 and "camera_matrix" in capsys.readouterr().err
 
 
@@ -435,11 +434,8 @@ def test_pnp_command_runs_an_exported_detector(tmp_path: Path, capsys: pytest.Ca
     from bench_positioning import export_untrained
 
     model = export_untrained("lightv8n", 320, tmp_path)
-    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
-    _write_scene(tmp_path / "set", POSES, camera)
-    root = tmp_path / "set"
-    code = cli.main(["pnp", "--model", str(model), "--camera", str(root / "camera.yaml"), "--markers", str(root / "markers.csv"),
-                     "--images", str(root / "images" / "test"), "--truth", str(root / "poses" / "test.txt"),
+    root, command = _scene_command(tmp_path, POSES)
+    code = cli.main([*command, "--model", str(model), "--truth", str(root / "poses" / "test.txt"),
                      "--keypoints", "refined", "--out", str(tmp_path / "out")])  # fmt: skip
     assert code == 0
     report = json.loads(capsys.readouterr().out)
