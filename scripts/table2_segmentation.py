@@ -21,9 +21,10 @@ aerial set (and CamVid), so only the ordering of the heads is comparable, not th
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
+
+from vloc_train.run.tables import newest_metrics
 
 # (experiment, head, paper mIoU %, paper note)
 ROWS = [
@@ -37,19 +38,6 @@ CAMVID_ROW = ("yolov5s_psp_camvid", "PSPNet (CamVid, seg only)", None, "real dat
 STANDALONE = "Standalone ResNet-101 rows of the paper: DeepLabV3+ 59.7, PSPNet 68.6, BiSeNetV2 68.4 mIoU."
 
 
-def newest_metrics(outputs: Path, experiment: str, runs: list[Path] | None = None) -> tuple[dict | None, Path | None]:
-    """The newest metrics.json of ``experiment``: among ``runs`` (files or folders) if given, else under outputs/segment/."""
-    if runs:
-        files = [f for run in runs for f in ([run] if run.is_file() else run.rglob("metrics.json"))]
-        files = [f for f in files if json.loads(f.read_text()).get("experiment") == experiment]
-    else:
-        files = list((outputs / "segment" / experiment).glob("*/metrics.json"))
-    if not files:
-        return None, None
-    newest = max(files, key=lambda p: p.stat().st_mtime)
-    return json.loads(newest.read_text()), newest.parent
-
-
 def _pct(value) -> str:
     return f"{100 * float(value):.1f}" if value is not None else "-"
 
@@ -60,15 +48,19 @@ def build_table(outputs: Path, suffix: str, include_camvid: bool = True, runs: l
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = ROWS + ([CAMVID_ROW] if include_camvid else [])
+    # Rows are exact experiment names: with --suffix _cpu a paper-scale run never stands in for a CPU row.
+    sources = runs or [path for path in [outputs / "segment"] if path.is_dir()]
+    found = newest_metrics(sources, [(experiment + suffix, head) for experiment, head, _, _ in rows], "table2_segmentation", merge_suffix="")
     for experiment, head, paper, note in rows:
         name = experiment + suffix
-        metrics, run = newest_metrics(outputs, name, runs)
+        metrics = found.get(name)
         if metrics is None:
             lines.append(f"| {name} | {head} | {paper if paper is not None else '-'} | not run | | | | | | {note} | |")
             continue
         params, gflops = metrics.get("params"), metrics.get("gflops")
         params_text = f"{params / 1e6:.2f}" if params is not None else "-"
         gflops_text = f"{gflops:.2f}" if gflops is not None else "-"
+        run = Path(metrics["_file"]).parent
         where = run.relative_to(outputs.parent) if run.is_relative_to(outputs.parent) else run
         lines.append(
             f"| {name} | {head} | {paper if paper is not None else '-'} | {_pct(metrics.get('test/miou'))} | "

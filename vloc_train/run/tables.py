@@ -1,6 +1,6 @@
 """Gathering runs into the paper tables: the newest metrics.json per table row, and vloc-bench rows.
 
-Used by scripts/table1_siamese.py, table4_baselines.py and table6_ablation.py. A row is an
+Used by scripts/table1_siamese.py, table2_segmentation.py, table4_baselines.py and table6_ablation.py. A row is an
 experiment name without its ``_cpu`` suffix (``lightv8n`` and ``lightv8n_cpu`` are the same row),
 or, failing that, the row label the experiment puts in its ``tags``.
 """
@@ -15,10 +15,13 @@ from pathlib import Path
 from vloc_runtime.formats import atomic_write_text
 
 
-def newest_metrics(paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables") -> dict[str, dict]:
+def newest_metrics(
+    paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables", merge_suffix: str = "_cpu"
+) -> dict[str, dict]:
     """Row name -> the newest metrics.json (by modification time) among ``paths`` (files or folders, searched recursively).
 
-    ``rows`` are (experiment name, label) pairs. Each result carries ``_file``, the file it came from.
+    ``rows`` are (experiment name, label) pairs; an experiment named row + ``merge_suffix`` counts as the
+    row (pass "" to keep ``_cpu`` runs apart). Each result carries ``_file``, the file it came from.
     A missing path or a file that is not JSON stops with a message naming it.
     """
     names = dict(rows)
@@ -35,7 +38,7 @@ def newest_metrics(paths: Sequence[Path], rows: Sequence[tuple[str, str]], scrip
                 metrics = json.loads(file.read_text())
             except json.JSONDecodeError as error:
                 raise SystemExit(f"{script}: error: {file}: not valid JSON ({error})") from None
-            name = str(metrics.get("experiment", "")).removesuffix("_cpu")
+            name = str(metrics.get("experiment", "")).removesuffix(merge_suffix)
             if name not in names:
                 name = next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
             if not name:
