@@ -545,8 +545,9 @@ class MarkerPositioner:
         self,
         observation: MarkerObservation,
         grey: np.ndarray | None,
-        identified: dict[int, tuple[np.ndarray | None, int | None]] | None = None,
+        square: tuple[np.ndarray | None, int | None] | None = None,
     ) -> _MarkerPoints:
+        """``square``: the refined square and corner shift :meth:`_identify` found (None: not looked for yet)."""
         marker = self.markers[observation.marker_id]
         box = np.asarray(observation.box_xyxy, dtype=np.float64)
         box_centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
@@ -558,10 +559,7 @@ class MarkerPositioner:
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
             return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
         if self.keypoints == "refined" and grey is not None:
-            if identified and id(observation) in identified:
-                quad, shift = identified[id(observation)]
-            else:
-                quad, shift = refine_marker_quad(grey, box, camera=self.camera), None
+            quad, shift = square if square is not None else (refine_marker_quad(grey, box, camera=self.camera), None)
             if quad is not None:
                 if shift is None:
                     bits = self.patterns.get(marker.id)
@@ -704,29 +702,26 @@ class MarkerPositioner:
         grey = None
         if image_bgr is not None and self.keypoints == "refined":
             grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
-        # The refined square (and shift) of each observation, by object id, so they are computed once.
-        identified: dict[int, tuple[np.ndarray | None, int | None]] = {}
+        # Each observation with its refined square and shift when the ids are read from the bits
+        # (the square is then found once per detection), else with None.
         if grey is not None and self.patterns and self.identify_markers:
-            relabelled_observations = []
-            for observation in observations:
-                observation, square = self._identify(observation, grey)
-                identified[id(observation)] = square
-                relabelled_observations.append(observation)
-            observations = relabelled_observations
-        unknown = sorted({o.marker_id for o in observations if o.marker_id not in self.markers})
+            candidates = [self._identify(observation, grey) for observation in observations]
+        else:
+            candidates = [(observation, None) for observation in observations]
+        unknown = sorted({o.marker_id for o, _ in candidates if o.marker_id not in self.markers})
         # One observation per marker id: a duplicate id is a false detection, keep the most confident.
-        by_id: dict[int, MarkerObservation] = {}
-        for observation in observations:
+        by_id: dict[int, tuple[MarkerObservation, tuple[np.ndarray | None, int | None] | None]] = {}
+        for observation, square in candidates:
             if observation.marker_id in self.markers:
                 kept = by_id.get(observation.marker_id)
-                if kept is None or observation.score > kept.score:
-                    by_id[observation.marker_id] = observation
+                if kept is None or observation.score > kept[0].score:
+                    by_id[observation.marker_id] = (observation, square)
         note = f"marker id(s) {unknown} not in markers.csv; ignored" if unknown else ""
         if not by_id:
             return PoseEstimate(STATUS_UNKNOWN_MARKER, message=note, unknown_marker_ids=unknown)
-        points = [self._marker_points(by_id[i], grey, identified) for i in sorted(by_id)]
+        points = [self._marker_points(by_id[i][0], grey, by_id[i][1]) for i in sorted(by_id)]
         used = [p.marker.id for p in points]
-        relabelled = [f"{by_id[i].detected_id}->{i}" for i in sorted(by_id) if by_id[i].detected_id is not None]
+        relabelled = [f"{by_id[i][0].detected_id}->{i}" for i in sorted(by_id) if by_id[i][0].detected_id is not None]
         if relabelled:
             note = "; ".join(t for t in (note, f"marker id read from its pattern: {', '.join(relabelled)}") if t)
 
