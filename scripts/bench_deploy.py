@@ -41,7 +41,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_positioning import export_untrained, parse_size  # noqa: E402
-from vloc_runtime.detection import Detector, box_iou  # noqa: E402
+from vloc_runtime.detection import Detector, box_iou, match_by_score  # noqa: E402
 from vloc_runtime.formats import atomic_write_text  # noqa: E402
 from vloc_runtime.images import IMAGE_SUFFIXES  # noqa: E402
 from vloc_runtime.model import load_onnx  # noqa: E402
@@ -166,18 +166,10 @@ def match(reference, candidate, iou_min: float = 0.5) -> tuple[int, list[float],
     if not len(reference) or not len(candidate):
         return 0, [], []
     ious = box_iou(reference.boxes_xyxy, candidate.boxes_xyxy)
-    ious[reference.class_ids[:, None] != candidate.class_ids[None, :]] = -1
-    taken = np.zeros(len(candidate), bool)
-    matched, matched_ious, score_diffs = 0, [], []
-    for row in np.argsort(-reference.scores, kind="stable"):
-        free = np.where(taken, -1.0, ious[row])
-        column = int(np.argmax(free))
-        if free[column] >= iou_min:
-            taken[column] = True
-            matched += 1
-            matched_ious.append(float(ious[row, column]))
-            score_diffs.append(abs(float(reference.scores[row]) - float(candidate.scores[column])))
-    return matched, matched_ious, score_diffs
+    pairs = [(row, column, iou) for row, column, iou in
+             match_by_score(ious, reference.scores, reference.class_ids, candidate.class_ids, iou_min) if column >= 0]  # fmt: skip
+    score_diffs = [abs(float(reference.scores[row]) - float(candidate.scores[column])) for row, column, _ in pairs]
+    return len(pairs), [iou for _, _, iou in pairs], score_diffs
 
 
 def accuracy(args) -> dict:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from vloc_runtime.detection import match_by_score
 
 TOY_COLOURS = ((40, 40, 220), (40, 200, 40), (220, 60, 40))  # BGR per class
 TOY_NAMES = ["red", "green", "blue"]
@@ -36,29 +37,9 @@ def make_toy_yolo_dataset(root: Path, counts: dict[str, int] | None = None, size
     return yaml_path
 
 
-def one_to_one_matches(ious: np.ndarray, scores: np.ndarray, found_classes: np.ndarray, reference_classes: np.ndarray) -> list[tuple[int, int, float]]:
-    """Pair each found box (best score first) with the free same-class reference box it overlaps most.
-
-    ``ious`` is (found, reference). Returns (found row, reference column, IoU); column -1 and IoU -1 when
-    no free reference box is left. Order may differ where scores tie to float precision, hence the matching.
-    """
-    ious = np.where(found_classes[:, None] == reference_classes[None, :], ious, -1.0)
-    taken = np.zeros(ious.shape[1], bool)
-    matches = []
-    for row in np.argsort(-scores, kind="stable"):
-        free = np.where(taken, -1.0, ious[row])
-        if not len(free) or free.max() < 0:
-            matches.append((int(row), -1, -1.0))
-            continue
-        column = int(np.argmax(free))
-        taken[column] = True
-        matches.append((int(row), column, float(free[column])))
-    return matches
-
-
 def assert_same_detections(found, reference: np.ndarray, ious: np.ndarray) -> None:
     """Every runtime detection has a training-side twin (``reference`` rows: x1 y1 x2 y2 score class) with IoU >= 0.99 and the same score."""
-    for row, column, iou in one_to_one_matches(ious, found.scores, found.class_ids, reference[:, 5].astype(np.int64)):
+    for row, column, iou in match_by_score(ious, found.scores, found.class_ids, reference[:, 5].astype(np.int64)):
         assert iou >= 0.99, "a runtime detection has no training-side twin"
         assert abs(found.scores[row] - reference[column, 4]) < 1e-4
 

@@ -13,12 +13,11 @@ from detection_toy import (
     assert_same_detections,
     calibrate_batchnorm,
     make_toy_yolo_dataset,
-    one_to_one_matches,
 )
 from omegaconf import OmegaConf
 from spine_run import inprocess
 from test_runtime_detect import CONF, confident_random_module
-from vloc_runtime.detection import Detector, box_iou, letterbox, unletterbox_boxes
+from vloc_runtime.detection import Detector, box_iou, letterbox, match_by_score, unletterbox_boxes
 from vloc_runtime.model import load_onnx
 from vloc_runtime.subcommands import CommandError
 
@@ -184,7 +183,7 @@ def toy_fitted_lightv8n(yaml: Path, sizes: list[tuple[int, int]], steps: int = 3
 def best_matches(found, candidates) -> list[float]:
     """For each box of ``found``, the IoU of its same-class counterpart in ``candidates`` (-1 when there is none)."""
     ious = box_iou(found.boxes_xyxy, candidates.boxes_xyxy)
-    return [iou for _, _, iou in one_to_one_matches(ious, found.scores, found.class_ids, candidates.class_ids)]
+    return [iou for _, _, iou in match_by_score(ious, found.scores, found.class_ids, candidates.class_ids)]
 
 
 def test_rect_export_finds_what_the_square_export_finds(tmp_path_factory):

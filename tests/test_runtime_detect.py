@@ -16,6 +16,7 @@ from vloc_runtime.detection import (
     batched_nms,
     box_iou,
     letterbox,
+    match_by_score,
     soft_nms,
     unletterbox_boxes,
 )
@@ -143,3 +144,14 @@ def test_classes_never_suppress_each_other_even_with_negative_coordinates():
         assert {0, 1} <= set(keep.tolist())
         torch_keep, _ = box_ops.batched_nms(torch.tensor(boxes), torch.tensor(scores), torch.tensor(classes), 0.5, soft=soft)
         assert {0, 1} <= set(torch_keep.tolist())
+
+
+def test_match_by_score_is_one_to_one_by_class_and_best_score_first():
+    ious = np.array([[0.9, 0.8, 0.0], [0.95, 0.3, 0.0], [0.0, 0.0, 0.4]])
+    scores, classes, other_classes = np.array([0.5, 0.9, 0.7]), np.array([0, 0, 1]), np.array([0, 0, 1])
+    # row 1 (score 0.9) takes column 0 first; row 0 gets what is left of its class; row 2 its own class
+    assert match_by_score(ious, scores, classes, other_classes) == [(1, 0, 0.95), (2, 2, 0.4), (0, 1, 0.8)]
+    assert match_by_score(ious, scores, classes, other_classes, min_iou=0.5) == [(1, 0, 0.95), (2, -1, -1.0), (0, 1, 0.8)]
+    # row 0 overlaps only another class's box, row 2 finds it taken: both unmatched; no other boxes: nothing matches
+    assert match_by_score(ious[:, :1], scores, np.array([1, 0, 0]), np.array([0])) == [(1, 0, 0.95), (2, -1, -1.0), (0, -1, -1.0)]
+    assert match_by_score(np.zeros((2, 0)), np.array([0.1, 0.2]), np.array([0, 0]), np.array([], int)) == [(1, -1, -1.0), (0, -1, -1.0)]

@@ -71,6 +71,29 @@ def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     return intersection / np.maximum(area_a[:, None] + area_b[None, :] - intersection, 1e-12)
 
 
+def match_by_score(
+    ious: np.ndarray, scores: np.ndarray, classes: np.ndarray, other_classes: np.ndarray, min_iou: float = 0.0
+) -> list[tuple[int, int, float]]:
+    """Greedy one-to-one matching of boxes to ``other`` boxes: each box, best score first, takes the free
+    same-class other box it overlaps most, if that IoU is at least ``min_iou``.
+
+    ``ious`` is (boxes, other boxes). Returns (row, column, IoU) per box in score order; column -1 and
+    IoU -1 where nothing qualifies.
+    """
+    ious = np.where(np.asarray(classes)[:, None] == np.asarray(other_classes)[None, :], ious, -1.0)
+    taken = np.zeros(ious.shape[1], bool)
+    matches = []
+    for row in np.argsort(-np.asarray(scores), kind="stable"):
+        free = np.where(taken, -1.0, ious[row])
+        column = int(np.argmax(free)) if len(free) else -1
+        if column < 0 or free[column] < max(min_iou, 0.0):
+            matches.append((int(row), -1, -1.0))
+            continue
+        taken[column] = True
+        matches.append((int(row), column, float(free[column])))
+    return matches
+
+
 def nms(boxes_xyxy: np.ndarray, scores: np.ndarray, iou_threshold: float) -> np.ndarray:
     """Greedy NMS: indices kept, by decreasing score (boxes with IoU > threshold to a kept one go)."""
     order = np.argsort(-scores, kind="stable")
