@@ -16,7 +16,8 @@ Rows (every one on the same images, camera.yaml and markers.csv):
 - ``jittered boxes N%``: ground-truth boxes with each edge moved by Gaussian noise of N %
   of the box size (``--box-jitter``), a stand-in for a detector's box imprecision.
 - for each ``--detector NAME=FILE``: its boxes with box-centre and with refined keypoints (marker ids
-  read from the printed bits), and, when the bits are known, refined with the detector's classes as ids.
+  read from the printed bits: the dataset's marker_patterns.json, else the synthetic world's code
+  book), and refined with the detector's classes as ids.
 
 Per row: mean absolute error per axis (cm, as seed 002 Tables 8-9), mean 3D error and the
 share of frames localised, overall and per camera angle and altitude (from
@@ -107,8 +108,8 @@ def run_rows(
         mode: MarkerPositioner(camera, markers, mode, patterns=patterns)
         for mode in ("box-centre", "refined", "label-corners")
     }
-    # The detector rows twice when the markers' bits are known: ids read from the bits, and the detector's classes.
-    detector_modes = ["box-centre", "refined"] + (["refined, detector ids"] if patterns else [])
+    # Refined detector rows twice: marker ids read from the bits, and the detector's classes as ids.
+    detector_modes = ["box-centre", "refined", "refined, detector ids"]
     positioners["refined, detector ids"] = MarkerPositioner(camera, markers, "refined", patterns=patterns, identify_markers=False)
 
     rows: dict[str, list[PoseEstimate]] = {

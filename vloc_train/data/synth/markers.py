@@ -9,9 +9,12 @@ so a detector trained on one world recognises the markers of any other.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
+from vloc_runtime.formats import atomic_write_text
+from vloc_runtime.positioning import read_marker_patterns
 
 MARKER_COUNT = 13
 DATA_BITS = 4
@@ -72,10 +75,6 @@ def write_marker_patterns(path: Path) -> Path:
     Row 0 of each grid is the marker's top edge (from its first to its second corner, the documented
     corner order); 1 = white.
     """
-    import json
-
-    from vloc_runtime.formats import atomic_write_text
-
     document = {
         "description": "vloc synthetic world marker data bits; row 0 = top edge (corner 1 -> corner 2); 1 = white",
         "border_cells": 1,
@@ -87,8 +86,6 @@ def write_marker_patterns(path: Path) -> Path:
 
 def dataset_patterns(data_dir: Path) -> dict[int, np.ndarray]:
     """Marker id -> printed data bits for a markers dataset: its marker_patterns.json, else this world's code book."""
-    from vloc_runtime.positioning import read_marker_patterns
-
     path = Path(data_dir) / "marker_patterns.json"
     if path.is_file():
         return read_marker_patterns(path)
