@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
+from vloc_runtime.errors import InputError, MissingDependencyError
 from vloc_runtime.formats import FormatError
 
 
@@ -20,7 +21,7 @@ class CommandError(RuntimeError):
     """A failure the user can fix; printed as one line with exit code 2, never as a traceback."""
 
 
-USER_ERRORS: tuple[type[BaseException], ...] = (CommandError, FormatError, FileNotFoundError)
+USER_ERRORS: tuple[type[BaseException], ...] = (CommandError, FormatError, InputError, MissingDependencyError, FileNotFoundError)
 
 
 def dispatch(
