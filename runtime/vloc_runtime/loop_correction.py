@@ -16,9 +16,12 @@ the corrected pose of the frame just processed, using only frames <= t (online):
   each loop (the keyframe poses are fixed, so this is the same as a between factor to a fixed
   keyframe variable). Loop factors use a robust noise model (Cauchy by default) so that one
   false loop, far from where the odometry says the camera is, gets almost no weight.
-  A degenerate VO step (no reliable relative motion) still gets a between factor -- the motion
-  the VO integrated for it (held or extrapolated) -- but with a weak noise model (1 m, 30 deg)
-  so a later loop can move it freely.
+  A VO step's factor joins the frame the motion was measured from (the odometry's reference
+  frame, which may lie several frames back after degenerate steps) to the new frame. A
+  degenerate VO step (no motion measured; the odometry held its pose) still gets a between
+  factor from the previous frame -- the motion the VO integrated for it, i.e. none -- with a
+  weak noise model (1 m, 30 deg), which keeps the graph connected and lets the next measured
+  step or loop place the frame.
 """
 
 from __future__ import annotations
@@ -98,8 +101,14 @@ class NoCorrection:
             raise InputError("corrector used before start(initial_pose)")
         return self._pose
 
-    def add_odometry(self, motion: np.ndarray, reliable: bool = True) -> np.ndarray:
-        """Append one VO step (``motion`` = T_prev^-1 T_this); returns the new frame's corrected pose."""
+    def add_odometry(self, motion: np.ndarray, reliable: bool = True, since: int | None = None) -> np.ndarray:
+        """Append one frame; returns its corrected pose.
+
+        ``motion`` = T_since^-1 T_this, measured from frame ``since`` (default: the previous
+        frame). The frames between ``since`` and this one were degenerate VO steps that held
+        the pose of ``since`` (or a loop re-anchored it), so the motion applies to the pose now
+        held: pose_t = pose_{t-1} @ motion.
+        """
         self._pose = self._require_started() @ _check_pose(motion, "odometry motion")
         self.frames += 1
         return self._pose.copy()
@@ -201,14 +210,19 @@ class PoseGraphCorrector:
             raise InputError("corrector used before start(initial_pose)")
         return self._estimate
 
-    def add_odometry(self, motion: np.ndarray, reliable: bool = True) -> np.ndarray:
-        previous = self._require_started()
+    def add_odometry(self, motion: np.ndarray, reliable: bool = True, since: int | None = None) -> np.ndarray:
+        """A between factor from frame ``since`` (default: the previous frame) to a new frame; its online estimate."""
+        self._require_started()
         motion = _check_pose(motion, "odometry motion")
+        since = self.frames - 1 if since is None else int(since)
+        if not 0 <= since < self.frames:
+            raise InputError(f"graph: odometry since frame {since}, but frames 0..{self.frames - 1} exist")
         graph, values = self.gtsam.NonlinearFactorGraph(), self.gtsam.Values()
         noise = self._odometry if reliable else self._degenerate
-        key_prev, key_this = self._key(self.frames - 1), self._key(self.frames)
-        graph.add(self.gtsam.BetweenFactorPose3(key_prev, key_this, self.gtsam.Pose3(motion), noise))
-        values.insert(key_this, self.gtsam.Pose3(previous @ motion))
+        key_since, key_this = self._key(since), self._key(self.frames)
+        graph.add(self.gtsam.BetweenFactorPose3(key_since, key_this, self.gtsam.Pose3(motion), noise))
+        origin = self._estimate if since == self.frames - 1 else self.isam.calculateEstimatePose3(key_since).matrix()
+        values.insert(key_this, self.gtsam.Pose3(origin @ motion))
         self.frames += 1
         return self._solve(graph, values)
 
