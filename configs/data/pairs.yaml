@@ -1,5 +1,7 @@
 # Place-recognition pairs (DESIGN.md layout): DIR/train.csv, val.csv (else an 80/20 split), test.csv.
-# The synthetic world's "pairs" preset is rendered into data_dir when it is missing.
+# The synthetic world's "pairs" preset is rendered when data_dir is missing, but only when data_dir
+# is the synthetic set's own folder (generated_dir, datasets/<preset>_<size>): a folder you name
+# (data.data_dir=...) is never rendered into, a missing one is an error.
 _target_: vloc_train.data.pairs_datamodule.PairDataModule
 data_dir: ${paths.data_dir}/pairs_small
 train_csv: train.csv
@@ -25,6 +27,7 @@ generate_if_missing: true
 preset: pairs
 generate_seed: 0
 generate_size: small
+generated_dir: ${paths.data_dir}/${.preset}_${.generate_size}
 cache_images: false
 validate: true
 max_pairs: null

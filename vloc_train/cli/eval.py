@@ -2,7 +2,8 @@
 
 The module (class, hyperparameters, weights) comes from the checkpoint; the data too,
 unless ``data=...`` names another dataset config (e.g. a real set for a synthetic-trained
-model). Validation runs before test so thresholds chosen on validation apply to test.
+model). The weights are loaded once; validation runs before test, so thresholds chosen on
+validation apply to test (``stages=[test]`` alone uses the thresholds stored in the checkpoint).
 Refuses a checkpoint of another task than ``task=...`` with one line and exit code 2.
 """
 
@@ -33,7 +34,7 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     checkpoint = read_checkpoint(ckpt_path)
     if cfg.get("task") is not None:
         check_checkpoint_task(checkpoint, cfg.task.name, ckpt_path)
-    module = spine.build_module(cfg) if cfg.get("model") is not None else load_module_from_checkpoint(ckpt_path)
+    module = load_weights(spine.build_module(cfg), checkpoint, ckpt_path) if cfg.get("model") is not None else load_module_from_checkpoint(ckpt_path)
     stored = module.vloc_config or checkpoint.get("vloc_config") or {}
     if cfg.get("data") is not None:
         datamodule = spine.build_datamodule(cfg)
@@ -42,13 +43,15 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
     else:
         raise CommandError(f"{ckpt_path}: the checkpoint records no data config; pass data=NAME")
     trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, logger=False, callbacks=[RichProgressBar()])
-    for stage in spine.as_list(cfg.stages):
-        if stage == "val":
-            trainer.validate(module, datamodule=datamodule, ckpt_path=str(ckpt_path))
-        elif stage == "test":
-            trainer.test(module, datamodule=datamodule, ckpt_path=str(ckpt_path))
-        else:
-            raise CommandError(f"stages: unknown stage {stage!r}; use val and/or test")
+    stages = spine.as_list(cfg.stages)
+    unknown = [stage for stage in stages if stage not in ("val", "test")]
+    if unknown:
+        raise CommandError(f"stages: unknown stage {unknown[0]!r}; use val and/or test")
+    # The weights are loaded once, above, and never again: reloading the checkpoint for the test
+    # stage (trainer.test(ckpt_path=...)) would also restore the thresholds stored at training
+    # time over the ones validation has just chosen.
+    for stage in stages:
+        (trainer.validate if stage == "val" else trainer.test)(module, datamodule=datamodule)
     out = Path(cfg.out) if cfg.get("out") else Path(cfg.paths.output_dir)
     metrics = results.flat_stage_metrics(module)
     metrics.update(results.network_cost(module))
@@ -61,6 +64,17 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         results.write_metrics_json(out / "metrics.json", metrics)
         print(f"metrics: {out / 'metrics.json'}  plots: {out / 'plots'}")
     return metrics
+
+
+def load_weights(module: Any, checkpoint: dict[str, Any], ckpt_path: Path) -> Any:
+    """The checkpoint's weights (and buffers such as thresholds) in a module built from ``model=...``."""
+    try:
+        module.load_state_dict(checkpoint["state_dict"])
+    except (KeyError, RuntimeError) as error:
+        first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CommandError(f"{ckpt_path}: its weights do not fit the chosen model ({first})") from None
+    module.on_load_checkpoint(checkpoint)
+    return module
 
 
 @hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="eval")

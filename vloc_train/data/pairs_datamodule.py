@@ -96,7 +96,10 @@ class PairDataModule(L.LightningDataModule):
         augment: random resized crop + Gaussian blur on training pairs (the paper's);
             ``color_jitter_probability`` > 0 adds colour jitter (not in the paper).
         val_fraction / split_seed: the 80/20 split used when ``val_csv`` is absent.
-        generate_if_missing: render the synthetic ``preset`` into ``data_dir`` when train.csv is missing.
+        generate_if_missing / generated_dir: render the synthetic ``preset`` when train.csv is
+            missing, but only when ``data_dir`` is ``generated_dir``, the synthetic set's own
+            folder (``datasets/<preset>_<size>``). A folder the user named is never rendered
+            into: a missing one is an error.
         cache_images: decode each image once and keep it in memory (small sets; speeds CPU training).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
     """
@@ -120,6 +123,7 @@ class PairDataModule(L.LightningDataModule):
         val_fraction: float = 0.2,
         split_seed: int = 0,
         generate_if_missing: bool = False,
+        generated_dir: str | None = None,
         preset: str = "pairs",
         generate_seed: int = 0,
         generate_size: str = "small",
@@ -154,8 +158,14 @@ class PairDataModule(L.LightningDataModule):
         self._cache: dict[Path, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ preparation
+    def renders_synthetic_set(self) -> bool:
+        """Whether ``data_dir`` is the synthetic set's own folder, the only one ever generated into."""
+        if not self.hparams.generate_if_missing or self.hparams.generated_dir is None:
+            return False
+        return self.data_dir.resolve() == Path(self.hparams.generated_dir).resolve()
+
     def prepare_data(self) -> None:
-        if (self.data_dir / self.hparams.train_csv).is_file() or not self.hparams.generate_if_missing:
+        if (self.data_dir / self.hparams.train_csv).is_file() or not self.renders_synthetic_set():
             return
         from vloc_train.data.synth import generate
 
@@ -202,10 +212,8 @@ class PairDataModule(L.LightningDataModule):
         if self.records:
             return
         if not self.data_dir.is_dir():
-            raise FormatError(
-                self.data_dir,
-                "dataset folder not found (set data.data_dir, or data.generate_if_missing=true)",
-            )
+            hint = f"vloc-data generate {self.hparams.preset} --out {self.data_dir} renders the synthetic set there"
+            raise FormatError(self.data_dir, f"dataset folder not found (a folder you name is never generated; {hint})")
         validated = self._validate() if self.hparams.validate else False
         train = self._read(self.hparams.train_csv, required=True)
         val = self._read(self.hparams.val_csv, required=False)

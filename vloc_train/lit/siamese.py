@@ -100,6 +100,8 @@ class SiameseModule(VlocModule):
         self.register_buffer("distance_threshold", torch.tensor(float("nan"), dtype=torch.float64))
         self._outputs: dict[str, list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]] = {stage: [] for stage in STAGES}
         self.evaluations: dict[str, dict] = {}
+        # Where the test stage's threshold comes from; "validation" once a validation epoch chose it.
+        self.threshold_source = "checkpoint"
 
     # ------------------------------------------------------------------ steps
     def forward(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
@@ -149,9 +151,12 @@ class SiameseModule(VlocModule):
             if not math.isfinite(threshold):
                 log.warning("no validation threshold in this checkpoint; choosing it on the test pairs (optimistic)")
                 threshold = None
+            else:
+                log.info("test pairs scored at distance threshold %.6g (from %s)", threshold, self.threshold_source)
         evaluation = evaluate_pairs(labels, distances, threshold, self.hparams.threshold_criterion)
         if stage == "val":
             self.distance_threshold.fill_(evaluation.metrics["threshold"])
+            self.threshold_source = "validation"
         (tn, fp), (fn, tp) = evaluation.confusion.tolist()
         metrics = {**evaluation.metrics, "tp": float(tp), "fp": float(fp), "tn": float(tn), "fn": float(fn)}
         self.final_metrics[stage] = {key: float(value) for key, value in metrics.items()}
