@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 
 import cv2
@@ -112,9 +113,13 @@ def test_bad_board_descriptions_are_refused(tmp_path: Path, capsys: pytest.Captu
     assert code == 2 and "no images" in capsys.readouterr().err
 
 
-def test_synthetic_chessboard_recovers_known_intrinsics(tmp_path: Path) -> None:
-    """Render a board with a known camera, then calibrate: independent of any shared data."""
-    columns, rows, square = 7, 5, 0.03
+SYNTHETIC_BOARD = (7, 5, 0.03)  # inner corners (columns, rows), square edge in metres
+SYNTHETIC_CAMERA = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
+
+
+def synthetic_board_views(directory: Path) -> list[Path]:
+    """Five 640x480 views of a chessboard rendered with SYNTHETIC_CAMERA (no shared data needed)."""
+    columns, rows, square = SYNTHETIC_BOARD
     board_image = np.full(((rows + 3) * 40, (columns + 3) * 40), 255, np.uint8)
     for r in range(rows + 1):
         for c in range(columns + 1):
@@ -122,7 +127,6 @@ def test_synthetic_chessboard_recovers_known_intrinsics(tmp_path: Path) -> None:
                 board_image[(r + 1) * 40 : (r + 2) * 40, (c + 1) * 40 : (c + 2) * 40] = 0
     pixel_to_metre = square / 40.0
     # The inner corner (0, 0) sits at board pixel (80, 80).
-    truth = np.array([[600.0, 0, 320], [0, 600.0, 240], [0, 0, 1]])
     source = np.float32(
         [
             [0, 0],
@@ -138,12 +142,19 @@ def test_synthetic_chessboard_recovers_known_intrinsics(tmp_path: Path) -> None:
     ):
         rvec = np.array([rx, ry, 0.1 * index])
         tvec = np.array([-0.09, -0.06, tz])
-        projected, _ = cv2.projectPoints(source_metric, rvec, tvec, truth, None)
+        projected, _ = cv2.projectPoints(source_metric, rvec, tvec, SYNTHETIC_CAMERA, None)
         homography = cv2.getPerspectiveTransform(source, projected.reshape(4, 2).astype(np.float32))
         view = cv2.warpPerspective(board_image, homography, (640, 480), flags=cv2.INTER_AREA, borderValue=255)
-        path = tmp_path / f"view{index}.png"
+        path = directory / f"view{index}.png"
         cv2.imwrite(str(path), view)
         paths.append(path)
+    return paths
+
+
+def test_synthetic_chessboard_recovers_known_intrinsics(tmp_path: Path) -> None:
+    """Render a board with a known camera, then calibrate: independent of any shared data."""
+    columns, rows, square = SYNTHETIC_BOARD
+    paths = synthetic_board_views(tmp_path)
     result = calibrate(paths, BoardSpec("chessboard", columns, rows, square))
     assert result.rms < 0.3
     assert _within(result.camera.fx, 600.0, 0.01) and _within(result.camera.fy, 600.0, 0.01)
@@ -162,3 +173,24 @@ def test_charuco_tutorial_set_matches_file_intrinsics(tmp_path: Path) -> None:
         assert _within(getattr(result.camera, name), getattr(reference, name), 0.025)
     for name in ("cx", "cy"):
         assert _within(getattr(result.camera, name), getattr(reference, name), 0.01)
+
+
+def test_mixed_image_sizes_name_each_size_and_its_files(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    paths = synthetic_board_views(tmp_path)
+    for path in paths[3:]:  # two views from another camera mode: the board is still found in them
+        cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), (800, 600), interpolation=cv2.INTER_CUBIC))
+    columns, rows, square = SYNTHETIC_BOARD
+    code = cli.main(["calibrate", "--pattern", "chessboard", "--board", f"{columns}x{rows}", "--square-size", str(square),
+                     "--images", str(tmp_path), "--out", str(tmp_path / "c.yaml")])  # fmt: skip
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert code == 2 and len(errors) == 1, errors
+    line = errors[0]
+    assert "640x480" in line and "800x600" in line, line
+    # Each size is followed by the files that have it (and by no others).
+    parts = re.split(r"\b(\d+x\d+)\b", line)
+    after = {size: text for size, text in zip(parts[1::2], parts[2::2])}
+    assert all(f"view{i}.png" in after["640x480"] for i in range(3)), line
+    assert all(f"view{i}.png" not in after["640x480"] for i in (3, 4)), line
+    assert all(f"view{i}.png" in after["800x600"] for i in (3, 4)), line
+    assert all(f"view{i}.png" not in after["800x600"] for i in range(3)), line
+    assert not (tmp_path / "c.yaml").exists()

@@ -225,6 +225,18 @@ def calibrate(
     return calibrate_from_detections(detections, flags=flags, min_views=min_views)
 
 
+def describe_sizes(detections: Sequence[ViewDetection], shown: int = 6) -> str:
+    """``640x480 (3 images: a.png, b.png, c.png), 800x600 (1 image: d.png)``, most common size first."""
+    by_size: dict[tuple[int, int], list[str]] = {}
+    for detection in detections:
+        by_size.setdefault(detection.image_size, []).append(detection.path.name)
+    parts = []
+    for (width, height), names in sorted(by_size.items(), key=lambda item: (-len(item[1]), item[0])):
+        listing = ", ".join(names[:shown]) + (f", ... {len(names) - shown} more" if len(names) > shown else "")
+        parts.append(f"{width}x{height} ({len(names)} image{'s' if len(names) != 1 else ''}: {listing})")
+    return ", ".join(parts)
+
+
 def calibrate_from_detections(
     detections: Iterable[ViewDetection], flags: int = 0, min_views: int = 3
 ) -> CalibrationResult:
@@ -238,7 +250,7 @@ def calibrate_from_detections(
         )
     sizes = {d.image_size for d in found}
     if len(sizes) != 1:
-        raise CalibrationError(f"images differ in size {sorted(sizes)}; calibrate one camera mode at a time")
+        raise CalibrationError(f"images differ in size: {describe_sizes(found)}; calibrate one camera mode at a time")
     image_size = sizes.pop()
     object_points = [d.object_points for d in found]
     image_points = [d.image_points for d in found]
