@@ -9,6 +9,7 @@ from vloc_runtime.subcommands import dispatch
 COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("vloc_runtime.commands.info", "show the vloc metadata of an ONNX file and check it can be served"),
     "loop": ("vloc_runtime.commands.loop", "loop-closure queries over an image sequence with a Siamese embedding model"),
+    "embed": ("vloc_runtime.commands.embed", "place embeddings (.npy + index CSV) of a folder of images with a Siamese model"),
     "detect": ("vloc_runtime.commands.detect", "run a detector over images; COCO-format predictions"),
     "segment": ("vloc_runtime.commands.segment", "semantic masks (and boxes) from a segmentation model"),
     "pnp": ("vloc_runtime.commands.pnp", "UAV position from detected markers with solvePnP"),
