@@ -5,23 +5,25 @@ a loop closure when its distance is at or below the model's validation threshold
 only becomes searchable ``min_frame_gap`` frames after it was stored, so consecutive
 frames of the same pass (trivially similar) are never reported as loops.
 
-The database is a linear scan over a numpy matrix, which answers thousands of keyframes
-in well under a millisecond per query; with ``backend="faiss"`` (when the faiss package
-is installed) it uses an exact FAISS index instead for very large maps.
+The database searches with :mod:`vloc_runtime.vector_index` (the keyframe map's code):
+``linear`` / ``exact`` is the numpy scan over a capacity-doubling buffer (thousands of
+keyframes in well under a millisecond per query), ``faiss`` an exact FAISS index, ``hnsw``
+an hnswlib graph (approximate; ``pip install vloc-runtime[index]``). ``auto`` is the numpy
+scan: a loop detector's database is one flight's keyframes.
 """
 
 from __future__ import annotations
 
-import importlib.util
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
-from vloc_runtime.embedding import embedding_distance
-from vloc_runtime.subcommands import CommandError
+from vloc_runtime.errors import InputError
+from vloc_runtime.vector_index import make_index
 
-BACKENDS = ("auto", "linear", "faiss")
+BACKENDS = ("auto", "linear", "exact", "faiss", "hnsw")
+_INDEX_KIND = {"auto": "exact", "linear": "exact", "exact": "exact", "faiss": "faiss-flat", "hnsw": "hnsw"}
 
 
 @dataclass(frozen=True)
@@ -35,57 +37,26 @@ class KeyframeDatabase:
 
     def __init__(self, embedding_dim: int, distance: str = "euclidean", backend: str = "auto"):
         if backend not in BACKENDS:
-            raise CommandError(f"unknown keyframe database backend {backend!r}; choose from {', '.join(BACKENDS)}")
-        has_faiss = importlib.util.find_spec("faiss") is not None
-        if backend == "faiss" and not has_faiss:
-            raise CommandError("backend 'faiss' needs the faiss package (pip install faiss-cpu)")
+            raise InputError(f"unknown keyframe database backend {backend!r}; choose from {', '.join(BACKENDS)}")
+        # faiss / hnsw without their package: MissingDependencyError naming the pip extra.
+        self._index = make_index(_INDEX_KIND[backend], embedding_dim, distance)
         self.backend = "linear" if backend == "auto" else backend
         self.embedding_dim = embedding_dim
         self.distance = distance
         self.frame_ids: list[int] = []
-        self._rows: list[np.ndarray] = []
-        self._matrix: np.ndarray | None = None
-        self._faiss_index = None
 
     def __len__(self) -> int:
         return len(self.frame_ids)
 
-    def _prepared(self, embedding: np.ndarray) -> np.ndarray:
-        vector = np.asarray(embedding, dtype=np.float32).reshape(-1)
-        if vector.size != self.embedding_dim:
-            raise CommandError(f"embedding has {vector.size} values, the database holds {self.embedding_dim}")
-        if self.distance in ("l2_euclidean", "cosine"):
-            vector = vector / max(float(np.linalg.norm(vector)), 1e-12)
-        return vector
-
     def add(self, frame_id: int, embedding: np.ndarray) -> None:
-        vector = self._prepared(embedding)
+        self._index.add(np.asarray(embedding, dtype=np.float32).reshape(1, -1))
         self.frame_ids.append(frame_id)
-        if self.backend == "faiss":
-            import faiss
-
-            if self._faiss_index is None:
-                # Exact search; inner product on unit vectors for cosine, L2 otherwise.
-                self._faiss_index = faiss.IndexFlatIP(self.embedding_dim) if self.distance == "cosine" else faiss.IndexFlatL2(self.embedding_dim)
-            self._faiss_index.add(vector[None])
-        else:
-            self._rows.append(vector)
-            self._matrix = None
 
     def nearest(self, embedding: np.ndarray) -> Match | None:
         if not self.frame_ids:
             return None
-        vector = self._prepared(embedding)
-        if self.backend == "faiss":
-            scores, indices = self._faiss_index.search(vector[None], 1)
-            score = float(scores[0, 0])
-            distance = 1.0 - score if self.distance == "cosine" else float(np.sqrt(max(score, 0.0)))
-            return Match(self.frame_ids[int(indices[0, 0])], distance)
-        if self._matrix is None:
-            self._matrix = np.stack(self._rows)
-        distances = embedding_distance(vector, self._matrix, "cosine" if self.distance == "cosine" else "euclidean")
-        best = int(np.argmin(distances))
-        return Match(self.frame_ids[best], float(distances[best]))
+        distances, rows = self._index.search(np.asarray(embedding, dtype=np.float32).reshape(1, -1), 1)
+        return Match(self.frame_ids[int(rows[0, 0])], float(distances[0, 0]))
 
 
 @dataclass(frozen=True)
@@ -108,9 +79,9 @@ class LoopDetector:
         backend: str = "auto",
     ):
         if min_frame_gap < 1:
-            raise CommandError(f"min frame gap must be at least 1, got {min_frame_gap}")
+            raise InputError(f"min frame gap must be at least 1, got {min_frame_gap}")
         if keyframe_every < 1:
-            raise CommandError(f"keyframe interval must be at least 1, got {keyframe_every}")
+            raise InputError(f"keyframe interval must be at least 1, got {keyframe_every}")
         self.database = KeyframeDatabase(embedding_dim, distance, backend)
         self.threshold = threshold
         self.min_frame_gap = min_frame_gap

@@ -1,0 +1,450 @@
+"""Nearest-neighbour search over place embeddings: exact (numpy), FAISS and hnswlib behind one interface.
+
+Every backend answers in the Siamese model's own distance units (``vloc_runtime.embedding.DISTANCES``):
+
+- ``euclidean``: |a - b| (not squared);
+- ``l2_euclidean``: |a/|a| - b/|b||;
+- ``cosine``: 1 - a.b / (|a| |b|).
+
+Vectors are stored as float32; for ``l2_euclidean`` and ``cosine`` they are normalised to unit
+length on the way in, so each backend only ever sees squared L2 (``euclidean``,
+``l2_euclidean``) or inner product (``cosine``) on float32 rows.
+
+Backends (``make_index(kind, ...)``):
+
+- ``exact``: a capacity-doubling float32 buffer (amortised O(1) append, never re-stacked per
+  query) searched with one BLAS product, ``|q|^2 - 2 X q + |x|^2``; the best ``k + 16``
+  candidates of that float32 expansion are re-ranked with directly computed float64
+  differences, so near-duplicates (distance ~ 0, where the expansion cancels) get exact
+  distances and order.
+- ``faiss-flat``: FAISS ``IndexFlatL2`` / ``IndexFlatIP`` (exact).
+- ``faiss-hnsw``: FAISS ``IndexHNSWFlat`` (approximate graph search).
+- ``hnsw``: hnswlib (approximate graph search; space ``l2`` or ``ip``), grown with
+  ``resize_index`` (capacity doubling) and ``add_items``.
+
+The optional packages (``pip install vloc-runtime[index]``) are imported only when a backend
+needing them is made; a missing one raises :class:`MissingDependencyError` naming the extra.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import os
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vloc_runtime.errors import InputError, MissingDependencyError
+
+DISTANCES = ("euclidean", "l2_euclidean", "cosine")
+INDEX_KINDS = ("exact", "faiss-flat", "faiss-hnsw", "hnsw")
+APPROXIMATE_KINDS = ("hnsw", "faiss-hnsw")
+INDEX_EXTRA = "pip install vloc-runtime[index]"
+
+# HNSW defaults: chosen with scripts/bench_index.py (docs/keyframe_map.md has the table).
+HNSW_M = 16
+HNSW_EF_CONSTRUCTION = 100
+HNSW_EF_SEARCH = 64
+
+# The exact backend re-ranks this many candidates beyond k with float64 differences.
+_RERANK_MARGIN = 16
+
+
+def import_optional(module: str, feature: str) -> Any:
+    """Import an optional package of the ``index`` extra, or say how to install it."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingDependencyError(
+            f"{feature} needs the {module!r} package, which is not installed: {INDEX_EXTRA}"
+        ) from None
+
+
+def installed(module: str) -> bool:
+    """Whether an optional package can be imported (without importing it)."""
+    try:
+        return importlib.util.find_spec(module) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def check_distance(distance: str) -> str:
+    if distance not in DISTANCES:
+        raise InputError(f"unknown embedding distance {distance!r}; choose from {', '.join(DISTANCES)}")
+    return distance
+
+
+def prepare_vectors(vectors: np.ndarray, dim: int, distance: str) -> np.ndarray:
+    """(n, dim) C-contiguous float32, unit rows for ``l2_euclidean`` / ``cosine``; refuses a wrong width."""
+    array = np.asarray(vectors, dtype=np.float32)
+    if array.ndim == 1:
+        array = array[None]
+    if array.ndim != 2 or array.shape[1] != dim:
+        raise InputError(f"embedding of shape {np.shape(vectors)} does not match the index's dimension {dim}")
+    if not np.all(np.isfinite(array)):
+        raise InputError("embedding contains NaN or infinite values")
+    if distance in ("l2_euclidean", "cosine"):
+        norms = np.linalg.norm(array, axis=1, keepdims=True)
+        array = array / np.maximum(norms, 1e-12)
+    return np.ascontiguousarray(array, dtype=np.float32)
+
+
+def exact_distances(query: np.ndarray, rows: np.ndarray, distance: str) -> np.ndarray:
+    """Model-unit distances of one prepared query (D,) to prepared ``rows`` (n, D), in float64 differences."""
+    query64 = np.asarray(query, dtype=np.float64).reshape(1, -1)
+    rows64 = np.asarray(rows, dtype=np.float64).reshape(-1, query64.shape[1])
+    # Row-wise sums (not a BLAS product): each row's value does not depend on which other rows came along.
+    if distance == "cosine":
+        return 1.0 - (rows64 * query64).sum(axis=1)
+    return np.sqrt(((rows64 - query64) ** 2).sum(axis=1))
+
+
+def _metric_to_distance(values: np.ndarray, distance: str, space: str) -> np.ndarray:
+    """Backend scores to model units: squared L2 -> sqrt; inner product -> 1 - ip; hnswlib 'ip' is 1 - ip already."""
+    values = np.asarray(values, dtype=np.float64)
+    if distance == "cosine":
+        return values if space == "hnsw-ip" else 1.0 - values
+    return np.sqrt(np.maximum(values, 0.0))
+
+
+class VectorIndex(ABC):
+    """Rows numbered 0..n-1 in insertion order; ``search`` returns (distances, indices), nearest first."""
+
+    kind: str = ""
+    approximate: bool = False
+    file_name: str | None = None  # the index file in a saved map, None when nothing is saved
+
+    def __init__(self, dim: int, distance: str = "euclidean"):
+        if int(dim) < 1:
+            raise InputError(f"embedding dimension must be positive, got {dim}")
+        self.dim = int(dim)
+        self.distance = check_distance(distance)
+
+    @abstractmethod
+    def __len__(self) -> int: ...
+
+    @abstractmethod
+    def _add_prepared(self, vectors: np.ndarray) -> None: ...
+
+    @abstractmethod
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def add(self, vectors: np.ndarray) -> None:
+        """Append (n, dim) or (dim,) vectors; they get the next row numbers."""
+        prepared = prepare_vectors(vectors, self.dim, self.distance)
+        if len(prepared):
+            self._add_prepared(prepared)
+
+    def search(self, queries: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """(Q, k') float64 distances and int64 row indices, k' = min(k, len); nearest first."""
+        if k < 1:
+            raise InputError(f"k must be at least 1, got {k}")
+        prepared = prepare_vectors(queries, self.dim, self.distance)
+        k = min(int(k), len(self))
+        if k == 0:
+            return np.zeros((len(prepared), 0)), np.zeros((len(prepared), 0), dtype=np.int64)
+        return self._search_prepared(prepared, k)
+
+    def parameters(self) -> dict[str, Any]:
+        """The settings a saved map records to rebuild or reload this index."""
+        return {}
+
+    def save(self, path: str | os.PathLike) -> None:
+        raise InputError(f"the {self.kind} index has no file of its own")
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the index's own storage (vectors + graph), as far as the library reports it."""
+        return 0
+
+
+class ExactIndex(VectorIndex):
+    """Brute force over a growable float32 buffer (capacity doubling, so appends are amortised O(1))."""
+
+    kind = "exact"
+
+    def __init__(self, dim: int, distance: str = "euclidean", capacity: int = 1024):
+        super().__init__(dim, distance)
+        self._data = np.empty((max(int(capacity), 1), self.dim), dtype=np.float32)
+        self._squared_norms = np.empty(len(self._data), dtype=np.float32)
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    @property
+    def vectors(self) -> np.ndarray:
+        """(n, dim) read-only view of the stored (prepared) rows; no copy."""
+        view = self._data[: self._count]
+        view.flags.writeable = False
+        return view
+
+    def reserve(self, capacity: int) -> None:
+        """Grow the buffer to hold at least ``capacity`` rows (one copy now instead of several later)."""
+        if capacity > len(self._data):
+            grown = np.empty((int(capacity), self.dim), dtype=np.float32)
+            grown[: self._count] = self._data[: self._count]
+            norms = np.empty(int(capacity), dtype=np.float32)
+            norms[: self._count] = self._squared_norms[: self._count]
+            self._data, self._squared_norms = grown, norms
+
+    def _add_prepared(self, vectors: np.ndarray) -> None:
+        needed = self._count + len(vectors)
+        if needed > len(self._data):
+            self.reserve(max(needed, 2 * len(self._data)))
+        self._data[self._count : needed] = vectors
+        self._squared_norms[self._count : needed] = np.einsum("ij,ij->i", vectors, vectors)
+        self._count = needed
+
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        stored = self._data[: self._count]
+        products = queries @ stored.T  # (Q, n) float32, one BLAS call
+        if self.distance == "cosine":
+            scores = -products  # smaller is nearer
+        else:
+            scores = self._squared_norms[: self._count][None, :] - 2.0 * products
+        candidates = min(self._count, k + _RERANK_MARGIN)
+        if candidates < self._count:
+            shortlist = np.argpartition(scores, candidates - 1, axis=1)[:, :candidates]
+        else:
+            shortlist = np.broadcast_to(np.arange(self._count), (len(queries), self._count))
+        distances = np.empty((len(queries), k))
+        indices = np.empty((len(queries), k), dtype=np.int64)
+        for row, query in enumerate(queries):
+            exact = exact_distances(query, stored[shortlist[row]], self.distance)
+            order = np.lexsort((shortlist[row], exact))[:k]  # ties: the earlier row first
+            distances[row], indices[row] = exact[order], shortlist[row][order]
+        return distances, indices
+
+    def memory_bytes(self) -> int:
+        return int(self._data.nbytes + self._squared_norms.nbytes)
+
+
+class FaissFlatIndex(VectorIndex):
+    """FAISS exact search: ``IndexFlatL2`` (euclidean, l2_euclidean) or ``IndexFlatIP`` on unit vectors (cosine)."""
+
+    kind = "faiss-flat"
+    file_name = "index.faiss"
+
+    def __init__(self, dim: int, distance: str = "euclidean", threads: int = 1):
+        super().__init__(dim, distance)
+        self._faiss = import_optional("faiss", "the FAISS keyframe index")
+        self.threads = int(threads)
+        self._index = self._new_index()
+
+    def _new_index(self):
+        if self.distance == "cosine":
+            return self._faiss.IndexFlatIP(self.dim)
+        return self._faiss.IndexFlatL2(self.dim)
+
+    def __len__(self) -> int:
+        return int(self._index.ntotal)
+
+    def _threads(self) -> None:
+        if self.threads > 0:
+            self._faiss.omp_set_num_threads(self.threads)
+
+    def _add_prepared(self, vectors: np.ndarray) -> None:
+        self._threads()
+        self._index.add(vectors)
+
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        self._threads()
+        scores, indices = self._index.search(queries, k)
+        return _metric_to_distance(scores, self.distance, "faiss"), indices.astype(np.int64)
+
+    def parameters(self) -> dict[str, Any]:
+        return {"threads": self.threads}
+
+    def save(self, path: str | os.PathLike) -> None:
+        self._faiss.write_index(self._index, str(path))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, dim: int, distance: str, **parameters: Any) -> FaissFlatIndex:
+        index = cls(dim, distance, threads=int(parameters.get("threads", 1)))
+        index._index = index._faiss.read_index(str(path))
+        return index
+
+    def memory_bytes(self) -> int:
+        return int(self._index.ntotal) * self.dim * 4
+
+
+class FaissHnswIndex(FaissFlatIndex):
+    """FAISS ``IndexHNSWFlat`` (approximate): ``M`` links per node, ``ef_construction`` / ``ef_search`` beams."""
+
+    kind = "faiss-hnsw"
+    approximate = True
+
+    def __init__(
+        self,
+        dim: int,
+        distance: str = "euclidean",
+        M: int = HNSW_M,  # noqa: N803 (the HNSW paper's name)
+        ef_construction: int = HNSW_EF_CONSTRUCTION,
+        ef_search: int = HNSW_EF_SEARCH,
+        threads: int = 1,
+    ):
+        self.M, self.ef_construction, self.ef_search = int(M), int(ef_construction), int(ef_search)
+        if min(self.M, self.ef_construction, self.ef_search) < 1:
+            raise InputError(f"HNSW parameters must be positive: M={M}, ef_construction={ef_construction}, ef_search={ef_search}")
+        super().__init__(dim, distance, threads)
+
+    def _new_index(self):
+        metric = self._faiss.METRIC_INNER_PRODUCT if self.distance == "cosine" else self._faiss.METRIC_L2
+        index = self._faiss.IndexHNSWFlat(self.dim, self.M, metric)
+        index.hnsw.efConstruction = self.ef_construction
+        index.hnsw.efSearch = self.ef_search
+        return index
+
+    def set_ef_search(self, ef_search: int) -> None:
+        self.ef_search = int(ef_search)
+        self._index.hnsw.efSearch = self.ef_search
+
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        self._index.hnsw.efSearch = max(self.ef_search, k)
+        return super()._search_prepared(queries, k)
+
+    def parameters(self) -> dict[str, Any]:
+        return {"M": self.M, "ef_construction": self.ef_construction, "ef_search": self.ef_search, "threads": self.threads}
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, dim: int, distance: str, **parameters: Any) -> FaissHnswIndex:
+        index = cls(dim, distance, **_hnsw_parameters(parameters))
+        index._index = index._faiss.read_index(str(path))
+        index._index.hnsw.efSearch = index.ef_search
+        return index
+
+    def memory_bytes(self) -> int:
+        # vectors + level-0 links (2M ints per node) + upper levels (~ M ints per node / ln M, small)
+        return int(self._index.ntotal) * (self.dim * 4 + 2 * self.M * 4 + self.M * 4 // 2)
+
+
+class HnswlibIndex(VectorIndex):
+    """hnswlib graph index (approximate): space ``l2`` (squared, answered as its square root) or ``ip`` (cosine)."""
+
+    kind = "hnsw"
+    approximate = True
+    file_name = "index.hnsw"
+
+    def __init__(
+        self,
+        dim: int,
+        distance: str = "euclidean",
+        M: int = HNSW_M,  # noqa: N803 (the HNSW paper's name)
+        ef_construction: int = HNSW_EF_CONSTRUCTION,
+        ef_search: int = HNSW_EF_SEARCH,
+        threads: int = 1,
+        capacity: int = 1024,
+        seed: int = 100,
+    ):
+        super().__init__(dim, distance)
+        self._hnswlib = import_optional("hnswlib", "the hnswlib keyframe index")
+        self.M, self.ef_construction, self.ef_search = int(M), int(ef_construction), int(ef_search)
+        if min(self.M, self.ef_construction, self.ef_search) < 1:
+            raise InputError(f"HNSW parameters must be positive: M={M}, ef_construction={ef_construction}, ef_search={ef_search}")
+        self.threads, self.seed = int(threads), int(seed)
+        self._space = "ip" if distance == "cosine" else "l2"
+        self._index = self._hnswlib.Index(space=self._space, dim=self.dim)
+        self._index.init_index(
+            max_elements=max(int(capacity), 1), M=self.M, ef_construction=self.ef_construction, random_seed=self.seed
+        )
+        self._index.set_ef(self.ef_search)
+
+    def __len__(self) -> int:
+        return int(self._index.get_current_count())
+
+    def reserve(self, capacity: int) -> None:
+        if capacity > self._index.get_max_elements():
+            self._index.resize_index(int(capacity))
+
+    def set_ef_search(self, ef_search: int) -> None:
+        self.ef_search = int(ef_search)
+        self._index.set_ef(self.ef_search)
+
+    def _add_prepared(self, vectors: np.ndarray) -> None:
+        count = len(self)
+        needed = count + len(vectors)
+        if needed > self._index.get_max_elements():
+            self._index.resize_index(max(needed, 2 * self._index.get_max_elements()))
+        # threads=1 inserts in order: the same graph on every run (more threads are faster, not reproducible).
+        self._index.add_items(vectors, np.arange(count, needed), num_threads=self.threads)
+
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.ef_search < k:
+            self._index.set_ef(k)
+        labels, scores = self._index.knn_query(queries, k=k, num_threads=self.threads)
+        if self.ef_search < k:
+            self._index.set_ef(self.ef_search)
+        return _metric_to_distance(scores, self.distance, f"hnsw-{self._space}"), labels.astype(np.int64)
+
+    def parameters(self) -> dict[str, Any]:
+        return {
+            "M": self.M,
+            "ef_construction": self.ef_construction,
+            "ef_search": self.ef_search,
+            "threads": self.threads,
+            "seed": self.seed,
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        self._index.save_index(str(path))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike, dim: int, distance: str, **parameters: Any) -> HnswlibIndex:
+        settings = _hnsw_parameters(parameters)
+        index = cls(dim, distance, capacity=1, seed=int(parameters.get("seed", 100)), **settings)
+        index._index = index._hnswlib.Index(space=index._space, dim=index.dim)
+        index._index.load_index(str(path))
+        index._index.set_ef(index.ef_search)
+        return index
+
+    def memory_bytes(self) -> int:
+        # hnswlib's level-0 block: per element the vector, 2M links + a count, and a label.
+        per_element = self.dim * 4 + (2 * self.M + 1) * 4 + 8
+        return int(self._index.get_max_elements()) * per_element
+
+
+def _hnsw_parameters(parameters: dict[str, Any]) -> dict[str, int]:
+    return {
+        name: int(parameters[name])
+        for name in ("M", "ef_construction", "ef_search", "threads")
+        if parameters.get(name) is not None
+    }
+
+
+_BACKENDS: dict[str, type[VectorIndex]] = {
+    "exact": ExactIndex,
+    "faiss-flat": FaissFlatIndex,
+    "faiss-hnsw": FaissHnswIndex,
+    "hnsw": HnswlibIndex,
+}
+
+
+def index_class(kind: str) -> type[VectorIndex]:
+    if kind not in _BACKENDS:
+        raise InputError(f"unknown vector index {kind!r}; choose from {', '.join(INDEX_KINDS)}")
+    return _BACKENDS[kind]
+
+
+def make_index(kind: str, dim: int, distance: str = "euclidean", **parameters: Any) -> VectorIndex:
+    """A new empty index of ``kind`` (``INDEX_KINDS``); ``parameters`` are the backend's keyword arguments."""
+    return index_class(kind)(dim, distance, **parameters)
+
+
+def load_index(kind: str, path: str | os.PathLike, dim: int, distance: str, **parameters: Any) -> VectorIndex:
+    """An index saved by ``VectorIndex.save`` (FAISS / hnswlib backends)."""
+    cls = index_class(kind)
+    if not hasattr(cls, "load"):
+        raise InputError(f"the {kind} index has no file of its own")
+    return cls.load(Path(path), dim, distance, **parameters)
+
+
+def preferred_approximate_kind() -> str | None:
+    """The approximate backend ``auto`` picks: hnswlib first (faster single queries, incremental), then FAISS."""
+    if installed("hnswlib"):
+        return "hnsw"
+    if installed("faiss"):
+        return "faiss-hnsw"
+    return None
