@@ -78,7 +78,7 @@ class OdometryConfig:
     method: str = "homography"
     max_corners: int = 400
     redetect_below: int = 250  # top the tracks up to max_corners when fewer survive an integrated step
-    corner_quality: float = 0.01
+    corner_quality: float = 0.001  # relative to the strongest corner: low-texture ground (water) still yields tracks
     min_corner_distance_px: float = 12.0
     klt_window_px: int = 15
     klt_levels: int = 3
@@ -91,11 +91,14 @@ class OdometryConfig:
     ransac_confidence: float = 0.999
     ransac_max_iterations: int = 2000
     max_normal_angle_deg: float = 30.0  # homography: the plane's normal may differ this much from the expected ground
+    cheirality_ratio: float = 0.9  # essential: re-solve when fewer RANSAC inliers than this lie in front of both cameras
+    essential_resamples: int = 20
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise InputError(f"odometry method {self.method!r}: expected one of {', '.join(METHODS)}")
-        positive_ints = ("max_corners", "min_tracks", "min_inliers", "klt_window_px", "klt_iterations", "ransac_max_iterations")
+        positive_ints = ("max_corners", "min_tracks", "min_inliers", "klt_window_px", "klt_iterations", "ransac_max_iterations",
+                         "essential_resamples")
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
@@ -114,6 +117,8 @@ class OdometryConfig:
             raise InputError(f"odometry min_parallax_px = {self.min_parallax_px!r}: expected a non-negative number")
         if not 0 < self.ransac_confidence < 1:
             raise InputError(f"odometry ransac_confidence = {self.ransac_confidence!r}: expected a number in (0, 1)")
+        if not 0 < self.cheirality_ratio <= 1:
+            raise InputError(f"odometry cheirality_ratio = {self.cheirality_ratio!r}: expected a number in (0, 1]")
         if not 0 < self.max_normal_angle_deg <= 90:
             raise InputError(f"odometry max_normal_angle_deg = {self.max_normal_angle_deg!r}: expected (0, 90]")
 
@@ -159,6 +164,18 @@ def _validated_pose(pose: np.ndarray, what: str) -> np.ndarray:
     if np.abs(pose[3] - np.array([0.0, 0.0, 0.0, 1.0])).max() > 1e-12:
         raise InputError(f"{what}: the last row must be 0 0 0 1")
     return pose.copy()
+
+
+def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Unit normal n and offset d of the least-squares plane n . X = d through the central 80 % of the points."""
+    depth = points[:, 2]
+    low, high = np.percentile(depth, [10, 90])
+    central = points[(depth >= low) & (depth <= high)]
+    if len(central) < 3:
+        central = points
+    centroid = central.mean(axis=0)
+    normal = np.linalg.svd(central - centroid, full_matrices=False)[2][2]
+    return normal, float(normal @ centroid)
 
 
 def _relative_from_motion(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
@@ -429,25 +446,80 @@ class VisualOdometry:
         ransac_inliers = mask.reshape(-1).astype(bool)
         if ransac_inliers.sum() < self.config.min_inliers:
             return "few_inliers", None, ransac_inliers
-        best = None
-        for index in range(essential.shape[0] // 3):  # the five-point solver can return several E
-            candidate = essential[3 * index : 3 * index + 3]
-            count, rotation, translation, pose_mask, points = cv2.recoverPose(
-                candidate, reference, current, self._camera_matrix, distanceThresh=1e6, mask=mask.copy(),
-            )
-            if best is None or count > best[0]:
-                best = (count, rotation, translation.reshape(3), pose_mask.reshape(-1).astype(bool), points)
-        count, rotation, translation, inliers, points = best
-        if count < self.config.min_inliers:
-            return "few_inliers", None, inliers
+        wanted = self.config.cheirality_ratio * ransac_inliers.sum()
+        best = self._best_essential_pose(essential, reference, current, mask, wanted)
+        if best is None:
+            best = self._disambiguate_essential(reference, current, ransac_inliers, wanted)
+        if best is None:
+            return "no_solution", None, ransac_inliers
+        _, rotation, translation, inliers, plane_distance = best
         if self._rotation_compensated_parallax(reference[inliers], current[inliers], rotation) < self.config.min_parallax_px:
             return "pure_rotation", None, inliers
-        homogeneous = points[:, inliers]
-        triangulated = (homogeneous[:3] / homogeneous[3]).T
-        plane_distance = float(np.median(triangulated @ self._expected_ground_normal()))
-        if not math.isfinite(plane_distance) or plane_distance <= 0:
-            return "no_solution", None, inliers
         return "ok", _relative_from_motion(rotation, translation * (altitude / plane_distance)), inliers
+
+    def _best_essential_pose(self, essentials: np.ndarray, reference: np.ndarray, current: np.ndarray,
+                             mask: np.ndarray, wanted: float) -> tuple | None:
+        """The physically valid candidate among stacked essential matrices, or None.
+
+        Valid: at least ``wanted`` points in front of both cameras (recoverPose's cheirality test) and
+        triangulated points on a plane whose normal is within ``max_normal_angle_deg`` of the ground's
+        expected normal. The best is the one with the smallest normal angle. Returns (angle, R, unit t,
+        inlier mask, distance of the reference camera to that plane in baseline units).
+        """
+        expected = self._expected_ground_normal()
+        limit = math.radians(self.config.max_normal_angle_deg)
+        best = None
+        for index in range(essentials.shape[0] // 3):  # the five-point solver can return several E
+            essential = essentials[3 * index : 3 * index + 3]
+            # the candidate must explain the points (Sampson error within the RANSAC threshold), not only
+            # put them in front: a noisy five-point root can pass the cheirality test alone
+            explained = mask.reshape(-1).astype(bool) & self._epipolar_inliers(essential, reference, current)
+            if explained.sum() < max(wanted, self.config.min_inliers):
+                continue
+            count, rotation, translation, pose_mask, points = cv2.recoverPose(
+                essential, reference, current, self._camera_matrix, distanceThresh=1e6,
+                mask=explained.astype(np.uint8).reshape(-1, 1),
+            )
+            inliers = pose_mask.reshape(-1).astype(bool)
+            if count < max(wanted, self.config.min_inliers):
+                continue
+            triangulated = (points[:3, inliers] / points[3, inliers]).T
+            normal, distance = _fit_plane(triangulated)
+            if normal @ expected < 0:
+                normal, distance = -normal, -distance
+            angle = math.acos(min(1.0, float(normal @ expected)))
+            if angle <= limit and distance > 0 and (best is None or angle < best[0]):
+                best = (angle, rotation, translation.reshape(3), inliers, distance)
+        return best
+
+    def _epipolar_inliers(self, essential: np.ndarray, reference: np.ndarray, current: np.ndarray) -> np.ndarray:
+        """Points whose Sampson distance to ``essential``'s epipolar geometry is within the RANSAC threshold (px)."""
+        fundamental = self._camera_matrix_inv.T @ essential @ self._camera_matrix_inv
+        first = np.column_stack([reference, np.ones(len(reference))])
+        second = np.column_stack([current, np.ones(len(current))])
+        lines_second = first @ fundamental.T  # F x1
+        lines_first = second @ fundamental  # F^T x2
+        algebraic = np.sum(second * lines_second, axis=1)
+        gradient = lines_second[:, 0] ** 2 + lines_second[:, 1] ** 2 + lines_first[:, 0] ** 2 + lines_first[:, 1] ** 2
+        sampson = algebraic**2 / np.maximum(gradient, 1e-300)
+        return sampson <= self.config.ransac_threshold_px**2
+
+    def _disambiguate_essential(self, reference: np.ndarray, current: np.ndarray, ransac_inliers: np.ndarray,
+                                wanted: float) -> tuple | None:
+        """A planar scene fits two essential matrices equally well and RANSAC may return the wrong one: re-solve
+        five-point samples of the inliers (all their roots) until a physically valid candidate turns up."""
+        indices = np.flatnonzero(ransac_inliers)
+        rng = np.random.default_rng(self._frame)  # deterministic per frame
+        mask = ransac_inliers.astype(np.uint8).reshape(-1, 1)
+        for _ in range(self.config.essential_resamples):
+            sample = rng.choice(indices, 5, replace=False)
+            candidates, _ = cv2.findEssentialMat(reference[sample], current[sample], self._camera_matrix, cv2.RANSAC)
+            if candidates is None or candidates.shape[0] < 3:
+                continue
+            best = self._best_essential_pose(candidates, reference, current, mask, wanted)
+            if best is not None:
+                return best
+        return None
 
     def _step(self, timestamp: float, relative: np.ndarray | None, status: str, tracks: int, inliers: int,
               parallax: float, start: float) -> OdometryStep:
