@@ -12,6 +12,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "embed": ("vloc_runtime.commands.embed", "place embeddings (.npy + index CSV) of a folder of images with a Siamese model"),
     "detect": ("vloc_runtime.commands.detect", "run a detector over images; COCO-format predictions"),
     "segment": ("vloc_runtime.commands.segment", "semantic masks (and boxes) from a segmentation model"),
+    "map": ("vloc_runtime.commands.map", "voxel-fused semantic point cloud (PLY) and top view from masks, depth and poses"),
     "pnp": ("vloc_runtime.commands.pnp", "UAV position from detected markers with solvePnP"),
     "calibrate": ("vloc_runtime.commands.calibrate", "camera calibration (Zhang + LM) from chessboard or ChArUco images"),
 }
