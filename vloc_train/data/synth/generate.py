@@ -1,5 +1,10 @@
 """``generate(preset, out, seed, size)``: render one of the five dataset presets into a folder.
 
+Options that change what is rendered (``structures``: 3-D solids for the segmentation and
+flight presets; ``tilt_deg``: the flight camera's tilt) are off by default, and only a
+request that sets one records it in the generator stamp, so default datasets stay
+byte-identical to those of earlier versions.
+
 The dataset is written into a hidden temporary folder beside ``out`` and renamed into
 place at the end, so ``out`` is either absent, the previous dataset, or complete.
 Calling again with the same preset, seed and size returns the existing folder at once;
@@ -29,6 +34,9 @@ PRESETS: dict[str, str] = {
 }
 SIZES = ("small", "paper")
 GENERATOR_VERSION = 1
+STRUCTURE_PRESETS = ("segmentation", "flight")
+TILT_PRESETS = ("flight",)
+TILT_RANGE_DEG = (10.0, 90.0)
 
 
 class Progress:
@@ -41,28 +49,57 @@ class Progress:
         pass
 
 
-def generator_stamp(preset: str, seed: int, size: str) -> dict[str, object]:
-    return {"preset": preset, "seed": int(seed), "size": size, "version": GENERATOR_VERSION}
+def generator_stamp(preset: str, seed: int, size: str, options: dict[str, object] | None = None) -> dict[str, object]:
+    """What identifies a dataset; ``options`` (non-default render options) only when there are any."""
+    stamp: dict[str, object] = {"preset": preset, "seed": int(seed), "size": size, "version": GENERATOR_VERSION}
+    if options:
+        stamp["options"] = dict(options)
+    return stamp
+
+
+def preset_options(preset: str, structures: bool = False, tilt_deg: float | None = None) -> dict[str, object]:
+    """The non-default options of a request, checked against the preset (refused where they do not apply)."""
+    options: dict[str, object] = {}
+    if structures:
+        if preset not in STRUCTURE_PRESETS:
+            raise CommandError(f"--structures applies to the {' and '.join(STRUCTURE_PRESETS)} presets, not {preset!r}")
+        options["structures"] = True
+    if tilt_deg is not None:
+        if preset not in TILT_PRESETS:
+            raise CommandError(f"--tilt applies to the {', '.join(TILT_PRESETS)} preset only, not {preset!r}")
+        low, high = TILT_RANGE_DEG
+        if not low <= float(tilt_deg) <= high:
+            raise CommandError(f"--tilt must lie in [{low:g}, {high:g}] degrees (90 = nadir), got {tilt_deg}")
+        if float(tilt_deg) != 90.0:
+            options["tilt_deg"] = float(tilt_deg)
+    return options
 
 
 def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "small", *,
-             overwrite: bool = False, progress: Progress | None = None) -> Path:
-    """Render ``preset`` ('pairs', 'markers', 'segmentation', 'flight', 'objects') into ``out``; returns ``out``."""
+             overwrite: bool = False, progress: Progress | None = None, structures: bool = False,
+             tilt_deg: float | None = None) -> Path:
+    """Render ``preset`` ('pairs', 'markers', 'segmentation', 'flight', 'objects') into ``out``; returns ``out``.
+
+    ``structures=True`` (segmentation, flight) renders the world's 3-D solids; ``tilt_deg``
+    (flight) tilts the flight camera (90 = nadir, the default).
+    """
     if preset not in PRESETS:
         raise CommandError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     if size not in SIZES:
         raise CommandError(f"unknown size {size!r}; choose from {', '.join(SIZES)}")
     if int(seed) < 0:
         raise CommandError(f"seed must be a non-negative integer, got {seed}")
+    options = preset_options(preset, structures, tilt_deg)
     out = Path(out).expanduser().resolve()
-    stamp = generator_stamp(preset, seed, size)
+    stamp = generator_stamp(preset, seed, size, options)
     if out.exists():
         if not out.is_dir():
             raise CommandError(f"{out}: exists and is not a folder")
         if _existing_stamp(out) == stamp and not overwrite:
             return out
         if any(out.iterdir()) and not overwrite:
-            raise CommandError(f"{out}: folder is not empty and holds no {preset}/seed {seed}/{size} dataset; "
+            wanted = f"{preset}/seed {seed}/{size}" + "".join(f"/{key}={value}" for key, value in options.items())
+            raise CommandError(f"{out}: folder is not empty and holds no {wanted} dataset; "
                                "choose another --out or pass --overwrite")
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
@@ -74,7 +111,8 @@ def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "sm
     try:
         # One background PNG writer per dataset; leaving the block waits for every pending file.
         with BackgroundWriter() as writer:
-            write_dataset(staging, int(seed), size, progress or Progress(), writer)
+            # Options go by keyword and only when set: presets without options keep their signature.
+            write_dataset(staging, int(seed), size, progress or Progress(), writer, **options)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

@@ -7,6 +7,15 @@ markers and the dynamic objects of the visit are then drawn analytically from th
 ground coordinates, so each lands exactly where ``cv2.projectPoints`` puts it. Depth is
 the distance along the optical axis (camera z) to the ground point, 0 where the ray
 misses the ground (class ``sky``).
+
+A world with 3-D solids (``WorldConfig(structures=True)``) adds one step: every pixel's
+ray is also intersected analytically (float64) with each solid whose bounding box can
+show in the view (near-plane clipped, culled against per-tile ray bounds), and the
+nearest hit wins over the ground. Class and depth then come from the solid; colour is
+the orthophoto on the tops of buildings, cars and benches (their decals) and a
+procedural per-material texture on walls, trunks, crowns and poles, shaded by a fixed
+sun (no cast shadows). Markers and people are drawn only where the ground is what the
+pixel sees, so a solid in front hides them. A camera inside a solid is refused.
 """
 
 from __future__ import annotations
@@ -22,6 +31,17 @@ from vloc_runtime.geometry import camera_to_world_to_rvec_tvec
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import max_ray_radius, pixel_rays
 from vloc_train.data.synth.markers import SHEET_CELLS, marker_sheet
+from vloc_train.data.synth.structures import (
+    CAR_BODY,
+    CAR_CABIN,
+    CROWN,
+    ORTHOPHOTO_TOPS,
+    TRUNK,
+    WALL,
+    Structures,
+    inside_solid,
+    intersect,
+)
 from vloc_train.data.synth.world import World, WorldObject, sheet_geometry
 
 _SUBSAMPLES = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
@@ -29,7 +49,12 @@ _SUBSAMPLES = ((-0.25, -0.25), (0.25, -0.25), (-0.25, 0.25), (0.25, 0.25))
 
 @dataclass
 class Render:
-    """One rendered view. ``image`` is BGR uint8; ``depth`` metres (float32, 0 = invalid)."""
+    """One rendered view. ``image`` is BGR uint8; ``depth`` metres along the optical axis (float32, 0 = invalid).
+
+    ``hit``: the pixel sees the ground (its ray meets z = 0 and no solid is nearer), where
+    ``ground_x``/``ground_y`` are that ground point. ``solid``: index into
+    ``world.structures`` of the solid the pixel sees, -1 elsewhere (None for flat worlds).
+    """
 
     image: np.ndarray
     classes: np.ndarray
@@ -39,6 +64,7 @@ class Render:
     hit: np.ndarray
     pose: np.ndarray
     dynamic_objects: list[WorldObject]
+    solid: np.ndarray | None = None
 
 
 def within_model(camera: CameraModel, pose: np.ndarray, points_world: np.ndarray, margin: float = 1.3) -> np.ndarray:
@@ -94,6 +120,8 @@ _RAYS32_CACHE: dict = {}
 def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
            dynamic_objects: list[WorldObject] | None = None) -> Render:
     """Render ``world`` from the camera-to-world ``pose``; people and animals as they are on ``visit``."""
+    if world.structures is not None:
+        return _render_with_solids(world, world.structures, camera, pose, visit, dynamic_objects)
     ground_x, ground_y, depth, hit = ground_intersection(camera, pose)
     col, row = world.to_px(ground_x, ground_y)
     map_x = col.astype(np.float32)
@@ -370,3 +398,231 @@ def _densify(corners: np.ndarray, per_side: int = 8) -> np.ndarray:
     t = (np.arange(per_side) / per_side)[None, :, None]
     following = np.roll(corners, -1, axis=0)
     return (corners[:, None, :] + (following - corners)[:, None, :] * t).reshape(-1, corners.shape[1])
+
+
+# ----- worlds with 3-D solids -------------------------------------------------------------------
+
+# Sun for shading the solids: from the south-east, 50 degrees up. Horizontal faces get
+# factor 1, so roofs match the ground's (unshaded) orthophoto.
+_SUN = np.array([math.cos(math.radians(50)) * math.cos(math.radians(-40)),
+                 math.cos(math.radians(50)) * math.sin(math.radians(-40)), math.sin(math.radians(50))])
+_AMBIENT = 0.45
+_TILE_PX = 16
+
+
+def _render_with_solids(world: World, solids: Structures, camera: CameraModel, pose: np.ndarray, visit: int,
+                        dynamic_objects: list[WorldObject] | None) -> Render:
+    centre = pose[:3, 3]
+    if inside_solid(world, centre[None, :])[0]:
+        index = _containing_solid(world, solids, centre)
+        raise ValueError(f"camera at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) is inside the "
+                         f"{solids.describe(index)}: move it out (presets lift such poses, see clear_altitude)")
+    ground_x, ground_y, ground_depth, ground_hit = ground_intersection(camera, pose)
+    solid_t, solid_index, normal = trace_solids(solids, camera, pose)
+    in_front = solid_t < np.where(ground_hit, ground_depth, np.float32(np.inf))
+    ground_seen = ground_hit & ~in_front
+    depth = np.where(in_front, solid_t, np.where(ground_hit, ground_depth, 0.0)).astype(np.float32)
+    solid_index = np.where(in_front, solid_index, -1).astype(np.int32)
+    rows, cols = np.nonzero(in_front)
+    index = solid_index[rows, cols]
+    rays = pixel_rays(camera)[rows, cols] @ pose[:3, :3].T
+    points = centre + solid_t[rows, cols, None] * rays
+    face_normal = normal[rows, cols].astype(np.float64)
+    # Tops of buildings, cars and benches show the orthophoto, sampled like the ground.
+    top = (face_normal[:, 2] > 0.999) & np.isin(solids.material[index], ORTHOPHOTO_TOPS)
+    sample_x, sample_y = ground_x.copy(), ground_y.copy()
+    sample_x[rows[top], cols[top]] = points[top, 0]
+    sample_y[rows[top], cols[top]] = points[top, 1]
+    sampled = ground_seen.copy()
+    sampled[rows[top], cols[top]] = True
+    col, row = world.to_px(sample_x, sample_y)
+    map_x, map_y = col.astype(np.float32), row.astype(np.float32)
+    classes = cv2.remap(world.class_map, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101)
+    image = _sample_orthophoto(world, camera, pose, map_x, map_y, np.where(sampled, depth, 0.0), sampled)
+    classes[rows, cols] = solids.class_id[index]
+    sides = ~top
+    if sides.any():
+        image[rows[sides], cols[sides]] = _solid_colours(solids, index[sides], points[sides], face_normal[sides])
+    dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
+    marker_radii = [sheet_geometry(m)[1] * math.sqrt(2.0) for m in world.markers]
+    near_markers = possibly_in_view(camera, pose, [(m.x, m.y) for m in world.markers], marker_radii)
+    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, ground_seen,
+                  [m for m, near in zip(world.markers, near_markers) if near])
+    near_objects = possibly_in_view(camera, pose, [(o.x, o.y) for o in dynamic],
+                                    [0.5 * math.hypot(o.length_m, o.width_m) for o in dynamic])
+    candidates = [obj for obj, near in zip(dynamic, near_objects) if near]
+    boxes = _boxes_of(camera, pose, [obj.footprint(16) for obj in candidates])
+    for obj, box in zip(candidates, boxes):
+        if box is not None:
+            _draw_dynamic(image, classes, ground_x, ground_y, ground_seen, obj, box)
+    sky = ~(ground_hit | in_front)
+    if sky.any():
+        classes[sky] = C.SKY
+        image[sky] = _sky_colour(camera, pose)[sky]
+    return Render(image, classes, depth, ground_x, ground_y, ground_seen, pose.copy(), list(dynamic), solid_index)
+
+
+def _containing_solid(world: World, solids: Structures, point: np.ndarray) -> int:
+    from vloc_train.data.synth.structures import signed_distances
+
+    values = [float(signed_distances(solids, i, point[None, :], buried=False)[0]) for i in range(len(solids))]
+    return int(np.argmin(values))
+
+
+def trace_solids(solids: Structures, camera: CameraModel, pose: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel: optical-axis depth of the nearest solid (inf = none), its index (-1) and the world normal there.
+
+    Only solids whose bounding box can show are traced, each over the pixel window that
+    its near-plane-clipped box covers (from per-tile bounds of the normalised rays, which
+    are exact, so distortion cannot push a solid outside its window).
+    """
+    height, width = camera.image_height, camera.image_width
+    best = np.full((height, width), np.inf)
+    which = np.full((height, width), -1, np.int32)
+    normal = np.zeros((height, width, 3), np.float32)
+    if len(solids) == 0:
+        return best, which, normal
+    windows = _solid_windows(solids, camera, pose)
+    if not windows:
+        return best, which, normal
+    rays_world = pixel_rays(camera) @ pose[:3, :3].T
+    centre = pose[:3, 3]
+    for index, (r0, r1, c0, c1) in windows:
+        t, n = intersect(solids, index, centre, rays_world[r0:r1, c0:c1])
+        closer = t < best[r0:r1, c0:c1]
+        if not closer.any():
+            continue
+        best[r0:r1, c0:c1][closer] = t[closer]
+        which[r0:r1, c0:c1][closer] = index
+        normal[r0:r1, c0:c1][closer] = n[closer]
+    return best, which, normal
+
+
+_EDGES = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+
+
+def _solid_windows(solids: Structures, camera: CameraModel, pose: np.ndarray
+                   ) -> list[tuple[int, tuple[int, int, int, int]]]:
+    """(solid index, (row0, row1, col0, col1)) for every solid whose bounding box may show."""
+    near_plane = 1e-3
+    corners = (solids.corners() - pose[:3, 3]) @ pose[:3, :3]  # camera frame, (S, 8, 3)
+    a, b = corners[:, [e[0] for e in _EDGES]], corners[:, [e[1] for e in _EDGES]]
+    za, zb = a[..., 2], b[..., 2]
+    crossing = (za - near_plane) * (zb - near_plane) < 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = np.where(crossing, (near_plane - za) / (zb - za), 0.0)
+    clipped = a + (b - a) * fraction[..., None]
+    points = np.concatenate([corners, clipped], axis=1)
+    valid = np.concatenate([corners[..., 2] >= near_plane, crossing], axis=1)
+    depth = np.where(valid, points[..., 2], 1.0)
+    x, y = points[..., 0] / depth, points[..., 1] / depth
+    x_lo = np.where(valid, x, np.inf).min(axis=1)
+    x_hi = np.where(valid, x, -np.inf).max(axis=1)
+    y_lo = np.where(valid, y, np.inf).min(axis=1)
+    y_hi = np.where(valid, y, -np.inf).max(axis=1)
+    tiles = _tile_bounds(camera)
+    t_xlo, t_xhi, t_ylo, t_yhi = tiles
+    overlap = ((t_xhi[None] >= x_lo[:, None, None]) & (t_xlo[None] <= x_hi[:, None, None])
+               & (t_yhi[None] >= y_lo[:, None, None]) & (t_ylo[None] <= y_hi[:, None, None]))
+    windows = []
+    height, width = camera.image_height, camera.image_width
+    for index in np.flatnonzero(valid.any(axis=1) & overlap.any(axis=(1, 2))):
+        tile_rows = np.flatnonzero(overlap[index].any(axis=1))
+        tile_cols = np.flatnonzero(overlap[index].any(axis=0))
+        windows.append((int(index), (int(tile_rows[0]) * _TILE_PX, min(height, (int(tile_rows[-1]) + 1) * _TILE_PX),
+                                     int(tile_cols[0]) * _TILE_PX, min(width, (int(tile_cols[-1]) + 1) * _TILE_PX))))
+    return windows
+
+
+def _tile_bounds(camera: CameraModel) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Min and max of the normalised ray x and y over each 16 x 16 pixel tile (cached per camera)."""
+    rays = pixel_rays(camera)
+    if _TILE_CACHE.get("key") is rays:
+        return _TILE_CACHE["value"]
+    height, width = rays.shape[:2]
+    rows, cols = -(-height // _TILE_PX), -(-width // _TILE_PX)
+    padded = np.full((rows * _TILE_PX, cols * _TILE_PX, 2), np.nan)
+    padded[:height, :width] = rays[..., :2]
+    blocks = padded.reshape(rows, _TILE_PX, cols, _TILE_PX, 2)
+    low = np.nanmin(blocks, axis=(1, 3))
+    high = np.nanmax(blocks, axis=(1, 3))
+    value = (low[..., 0], high[..., 0], low[..., 1], high[..., 1])
+    _TILE_CACHE["key"] = rays
+    _TILE_CACHE["value"] = value
+    return value
+
+
+_TILE_CACHE: dict = {}
+
+
+def _solid_colours(solids: Structures, index: np.ndarray, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """BGR uint8 of solid surface points: a per-material texture (a function of the point), sun-shaded."""
+    material = solids.material[index]
+    base = solids.colour[index].astype(np.float64)
+    yaw = np.radians(solids.yaw_deg[index])
+    rel = points - solids.centre[index]
+    local_x = rel[:, 0] * np.cos(yaw) + rel[:, 1] * np.sin(yaw)
+    local_y = -rel[:, 0] * np.sin(yaw) + rel[:, 1] * np.cos(yaw)
+    height = points[:, 2]
+    grain = _noise3(points, 0.08, 11)
+    colour = base * (1.0 + 0.06 * grain)[:, None]
+    # Along-face coordinate of a box wall: local y on the +-x faces, local x on the +-y faces.
+    normal_local_x = normals[:, 0] * np.cos(yaw) + normals[:, 1] * np.sin(yaw)
+    along = np.where(np.abs(normal_local_x) > 0.5, local_y, local_x)
+    wall = material == WALL
+    if wall.any():
+        storey = np.mod(height, 3.0)
+        bay = np.mod(along + 0.6, 2.4)
+        window = wall & (storey > 0.9) & (storey < 2.2) & (bay > 0.6) & (bay < 1.8) & (np.abs(normals[:, 2]) < 0.5)
+        colour[window] = np.array([92.0, 74.0, 60.0]) * (1.0 + 0.15 * _noise3(points[window], 0.6, 5))[:, None]
+    body = material == CAR_BODY
+    if body.any():
+        colour[body & (height < 0.32)] = (28.0, 28.0, 30.0)  # wheels and the shadow under the sill
+    cabin = material == CAR_CABIN
+    if cabin.any():
+        pillar = np.abs(along) > 0.9 * np.maximum(np.where(np.abs(normal_local_x) > 0.5, solids.half[index, 1],
+                                                           solids.half[index, 0]), 1e-6)
+        glass = cabin & ~pillar & (np.abs(normals[:, 2]) < 0.5)
+        colour[glass] = (52.0, 44.0, 40.0)
+    trunk = material == TRUNK
+    if trunk.any():
+        bark = _noise3(points[trunk] * np.array([6.0, 6.0, 0.8]), 0.5, 3)
+        colour[trunk] = base[trunk] * (1.0 + 0.3 * bark)[:, None]
+    crown = material == CROWN
+    if crown.any():
+        leaves = _noise3(points[crown], 0.15, 7)
+        clumps = _noise3(points[crown], 0.45, 9)
+        colour[crown] = base[crown] * (0.85 + 0.25 * leaves + 0.2 * clumps)[:, None]
+    lit = _AMBIENT + (1.0 - _AMBIENT) * np.clip(normals @ _SUN, 0.0, 1.0)
+    shade = lit / (_AMBIENT + (1.0 - _AMBIENT) * _SUN[2])
+    return np.clip(colour * shade[:, None], 0, 255).astype(np.uint8)
+
+
+def _noise3(points: np.ndarray, cell_m: float, seed: int) -> np.ndarray:
+    """Smooth 3-D value noise in [-1, 1] of world points: the same point always gets the same value."""
+    scaled = np.asarray(points, np.float64) / cell_m
+    base = np.floor(scaled)
+    fraction = scaled - base
+    smooth = fraction * fraction * (3.0 - 2.0 * fraction)
+    cell = base.astype(np.int64)
+    total = np.zeros(len(scaled))
+    for dx in (0, 1):
+        wx = smooth[:, 0] if dx else 1.0 - smooth[:, 0]
+        for dy in (0, 1):
+            wy = smooth[:, 1] if dy else 1.0 - smooth[:, 1]
+            for dz in (0, 1):
+                wz = smooth[:, 2] if dz else 1.0 - smooth[:, 2]
+                total += wx * wy * wz * _hash01(cell[:, 0] + dx, cell[:, 1] + dy, cell[:, 2] + dz, seed)
+    return total * 2.0 - 1.0
+
+
+def _hash01(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
+    """A fixed integer hash of lattice points to [0, 1) (wrapping uint64 arithmetic)."""
+    with np.errstate(over="ignore"):
+        h = (ix.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15)) ^ (iy.astype(np.uint64) * np.uint64(0xC2B2AE3D27D4EB4F))
+        h ^= iz.astype(np.uint64) * np.uint64(0x165667B19E3779F9) + np.uint64(seed)
+        h ^= h >> np.uint64(29)
+        h *= np.uint64(0xBF58476D1CE4E5B9)
+        h ^= h >> np.uint64(32)
+    return (h >> np.uint64(40)).astype(np.float64) / float(1 << 24)

@@ -10,6 +10,15 @@ and the dynamic ones can move or vanish between visits.
 The layout is a small town on a grid of roads: each block is a plaza (which carries the
 markers), a parking lot, a park with a pond, or buildings with yards. Everything is a
 function of the seed.
+
+``WorldConfig(structures=True)`` stands the objects up as 3-D solids (``structures.py``):
+buildings, cars and benches become boxes, trees a trunk and a crown, and street-lamp poles
+line the sidewalks. Such a world keeps the flat world's layout, agents and orthophoto
+(roof, car and bench decals show on the solids' tops) except that trees are not painted
+on the ground, and its class map holds the ground *under* the solids (pavement under
+buildings, road or pavement under cars), so a ray that reaches the ground gets the
+ground's class. People and animals whose spot a solid occupies are left out of a visit.
+The default (``structures=False``) builds exactly the flat world of earlier versions.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from vloc_runtime.formats import Marker
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.markers import MARKER_COUNT, MARKER_SIZES_M, PATTERN_CELLS, SHEET_CELLS
 from vloc_train.data.synth.noise import fractal_noise, value_noise
+from vloc_train.data.synth.structures import Structures, build_structures, inside_solid
 
 
 @dataclass(frozen=True)
@@ -39,6 +49,7 @@ class WorldConfig:
     sidewalk_m: float = 2.0
     people: int | None = None  # default scales with the area
     animals: int | None = None
+    structures: bool = False  # 3-D solids (buildings, trees, cars, benches, poles); off = the flat world
 
 
 @dataclass(frozen=True)
@@ -158,10 +169,14 @@ class World:
         self.agents: list[Agent] = []
         self._parking_rows: list[tuple[float, float, float]] = []  # (x, y, width) of each bay
         self._buildings: list[tuple[float, float, float, float, float, bool]] = []  # box, roof look, ridge axis
+        self.structures: Structures | None = None
+        self._ground_classes: np.ndarray | None = None
         self._layout()
         self.orthophoto = self._paint()
         self.pyramid = self._build_pyramid()
         self._place_agents()
+        if config.structures:
+            self._stand_up()
 
     # ----- coordinates -------------------------------------------------------------------
     def to_px(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -354,13 +369,55 @@ class World:
     def _add_tree(self, x: float, y: float, radius: float, rng: np.random.Generator) -> None:
         self._add_static(C.TREE, x, y, rng.uniform(0, 360), 2 * radius, 2 * radius * rng.uniform(0.85, 1.0), rng, "ellipse")
 
+    # ----- 3-D solids -------------------------------------------------------------------------
+    def _stand_up(self) -> None:
+        """Build the solids; the class map becomes the ground under them (see the module docstring)."""
+        poles = self._pole_positions()
+        rng = np.random.default_rng(self._seeds[3])
+        rectangles = [(x0, y0, x1, y1) for (x0, y0, x1, y1, _, _) in self._buildings]
+        self.structures = build_structures(rng, rectangles, self.static_objects, poles)
+        ground = self._ground_classes
+        ground[ground == C.BUILDING] = C.PAVEMENT  # each building stands on a 1 m pavement apron
+        self.class_map = ground
+        self._ground_classes = None
+
+    def _pole_positions(self) -> list[tuple[float, float]]:
+        """Street lamps on the sidewalks, 0.6 m from the kerb every 12 m, staggered, clear of crossings and objects."""
+        from vloc_train.data.synth.structures import POLE_SPACING_M
+
+        half_road = self.config.road_width_m / 2.0
+        offset = half_road + 0.6
+        reach = half_road + self.config.sidewalk_m + 1.0
+        candidates = []
+        for x in self._roads_x:
+            for side, start in ((-1.0, POLE_SPACING_M / 2), (1.0, POLE_SPACING_M)):
+                for y in np.arange(start, self.extent_m - 2.0, POLE_SPACING_M):
+                    if all(abs(y - ry) > reach for ry in self._roads_y):
+                        candidates.append((x + side * offset, float(y)))
+        for y in self._roads_y:
+            for side, start in ((-1.0, POLE_SPACING_M / 2), (1.0, POLE_SPACING_M)):
+                for x in np.arange(start, self.extent_m - 2.0, POLE_SPACING_M):
+                    if all(abs(x - rx) > reach for rx in self._roads_x):
+                        candidates.append((float(x), y + side * offset))
+        poles = []
+        for (x, y) in candidates:
+            clear = all(math.hypot(x - o.x, y - o.y) > 0.5 * max(o.length_m, o.width_m) + 0.5
+                        for o in self.static_objects)
+            clear &= all(math.hypot(x - m.x, y - m.y) > m.size_m + 0.5 for m in self.markers)
+            if clear and 1.0 < x < self.extent_m - 1.0 and 1.0 < y < self.extent_m - 1.0:
+                poles.append((round(float(x), 4), round(float(y), 4)))
+        return poles
+
     # ----- painting -------------------------------------------------------------------------
     def _paint(self) -> np.ndarray:
         n = self.size_px
         rng = np.random.default_rng(self._seeds[1])
         px_per_m = 1.0 / self.resolution_m
+        if self.config.structures:
+            self._ground_classes = self.class_map.copy()
         # Objects go into the class map first so colours and classes agree pixel for pixel.
-        for obj in self.static_objects:
+        # Standing trees are solids with their own texture: no canopy on the ground below them.
+        for obj in self._painted_objects():
             cv2.fillPoly(self.class_map, [self._poly_px(obj.footprint(32)[:, :2])], int(obj.class_id),
                          lineType=cv2.LINE_8, shift=4)
         coarse = fractal_noise(rng, n, n, largest_px=12.0 * px_per_m, smallest_px=1.5 * px_per_m, persistence=0.55)
@@ -386,9 +443,14 @@ class World:
                 image[r0:r1, :, channel] = cv2.convertScaleAbs(value)
         del coarse, medium, fine
         self._paint_details(image, rng)
-        for obj in self.static_objects:
+        for obj in self._painted_objects():
             self._paint_object(image, obj, rng)
         return image
+
+    def _painted_objects(self) -> list[WorldObject]:
+        if not self.config.structures:
+            return self.static_objects
+        return [obj for obj in self.static_objects if obj.class_id != C.TREE]
 
     def _paint_details(self, image: np.ndarray, rng: np.random.Generator) -> None:
         """Structure that gives features something to hold on to: lane marks, slabs, roofs, litter."""
@@ -590,6 +652,9 @@ class World:
         last = self.size_px - 1
         ground = self.class_map[np.clip(np.round(row), 0, last).astype(int), np.clip(np.round(col), 0, last).astype(int)]
         walkable = np.isin(ground, (C.PAVEMENT, C.GRASS, C.ROAD))
+        if self.structures is not None:
+            # Nobody stands inside a wall, a car or a trunk.
+            walkable &= ~inside_solid(self, np.column_stack([positions, np.full(count, 0.01)]), margin_m=0.3)
         objects: list[WorldObject] = []
         for index in np.nonzero(present & walkable)[0]:
             agent = self.agents[index]

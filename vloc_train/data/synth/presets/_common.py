@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from vloc_train.data.synth.camera import DEFAULT_DISTORTION, camera_pose
 from vloc_train.data.synth.conditions import Condition
 from vloc_train.data.synth.generate import generator_stamp
 from vloc_train.data.synth.io import write_csv
+from vloc_train.data.synth.structures import MATERIAL_NAMES
 from vloc_train.data.synth.world import World, WorldConfig, build_world
 
 
@@ -19,10 +21,37 @@ def preset_world(seed: int) -> World:
     return build_world(WorldConfig(seed=int(seed)))
 
 
+def with_structures(world: World) -> World:
+    """The same world (same config otherwise) with its objects standing as 3-D solids."""
+    return build_world(dataclasses.replace(world.config, structures=True))
+
+
+def structures_record(world: World, clearance_m: float, lifted_poses: int) -> dict[str, object]:
+    """What a dataset rendered with 3-D solids records about them (dataset.yaml ``structures``)."""
+    solids = world.structures
+    counts: dict[str, int] = {}
+    if solids is not None:
+        for material in solids.material:
+            name = MATERIAL_NAMES[int(material)]
+            counts[name] = counts.get(name, 0) + 1
+    return {
+        "solids": counts,
+        "pole_class": "building",
+        "camera_clearance_m": clearance_m,
+        "lifted_poses": int(lifted_poses),
+        "rule": "a camera closer than camera_clearance_m to a solid is lifted straight up to that far above it",
+        "true_surface": "vloc_train.data.synth.structures.surface_distance(world, points) / sample_surface",
+    }
+
+
 def world_record(world: World) -> dict[str, object]:
     cfg = world.config
-    return {"seed": cfg.seed, "extent_m": cfg.extent_m, "resolution_m": cfg.resolution_m,
-            "frame": "x east, y north, z up, metres; ground plane z = 0; world covers [0, extent_m]^2"}
+    record: dict[str, object] = {"seed": cfg.seed, "extent_m": cfg.extent_m, "resolution_m": cfg.resolution_m,
+                                 "frame": "x east, y north, z up, metres; ground plane z = 0; "
+                                          "world covers [0, extent_m]^2"}
+    if cfg.structures:  # only then: flat worlds keep the record of earlier versions
+        record["structures"] = True
+    return record
 
 
 def camera_record(camera: CameraModel) -> dict[str, object]:
@@ -32,8 +61,8 @@ def camera_record(camera: CameraModel) -> dict[str, object]:
             "file": "camera.yaml"}
 
 
-def header(preset: str, seed: int, size: str) -> dict[str, object]:
-    return {"generator": generator_stamp(preset, seed, size)}
+def header(preset: str, seed: int, size: str, options: dict[str, object] | None = None) -> dict[str, object]:
+    return {"generator": generator_stamp(preset, seed, size, options)}
 
 
 def write_camera(out: Path, camera: CameraModel) -> None:

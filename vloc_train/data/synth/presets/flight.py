@@ -9,6 +9,18 @@ Layout: ``<trajectory>/<pass>/images/*.png`` + ``<trajectory>/<pass>/poses.txt``
 camera-to-world; timestamps in seconds) + ``<trajectory>/<pass>/meta.csv``, ``camera.yaml``,
 ``dataset.yaml``. Trajectories: ``loop`` (24 m), ``figure8`` (42.5 m), ``s_shape`` (22 m),
 and with ``--size paper`` also ``survey`` (a lawn-mower flight).
+
+Each pass also has ``depth/*.png`` (uint16 millimetres along the optical axis, 0 = invalid:
+sky or beyond 65.535 m; ``DEPTH_SCALE`` = 1000 per metre) and ``masks/*.png`` (uint8 class
+ids, ``classes.CLASS_NAMES``), same size and stem as the image, for the semantic map and
+its evaluation. They are truth: rendered before the pass's lighting and noise.
+
+Options (off by default; then images, poses, meta and dataset.yaml are byte-identical to
+earlier versions): ``structures=True`` (``--structures``) renders the 3-D solids; each
+trajectory then flies at one altitude, the default 5 m or, where a solid comes closer than
+``CLEARANCE_M`` to any frame of either pass, the lowest altitude clear of all of them
+(``structures.clear_altitude``; recorded per trajectory in dataset.yaml).
+``tilt_deg`` (``--tilt``) tilts the camera forward along the heading (90 = nadir).
 """
 
 from __future__ import annotations
@@ -18,6 +30,7 @@ from pathlib import Path
 import numpy as np
 from vloc_runtime.formats import write_tum
 
+from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import Condition, apply_condition
 from vloc_train.data.synth.generate import Progress
@@ -26,10 +39,13 @@ from vloc_train.data.synth.presets._common import (
     camera_record,
     header,
     preset_world,
+    structures_record,
+    with_structures,
     world_record,
     write_camera,
 )
 from vloc_train.data.synth.render import render
+from vloc_train.data.synth.structures import clear_altitude
 from vloc_train.data.synth.trajectories import (
     DEFAULT_SPEED_M_S,
     LEARNING_SPACING_M,
@@ -46,6 +62,8 @@ LATERAL_OFFSET_M = 0.15
 # Where each scene sits, as fractions of the world extent.
 ANCHORS = {"loop": (0.30, 0.62), "figure8": (0.62, 0.62), "s_shape": (0.45, 0.18)}
 PASSES = {"learning": (LEARNING_SPACING_M, "noon", 0), "localization": (LOCALIZATION_SPACING_M, "evening", 1)}
+DEPTH_SCALE = 1000
+CLEARANCE_M = 1.0
 
 
 def _pass_condition(time_of_day: str, frame_seed: int) -> Condition:
@@ -56,9 +74,10 @@ def _pass_condition(time_of_day: str, frame_seed: int) -> Condition:
                      noise_seed=frame_seed)
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter,
+                  structures: bool = False, tilt_deg: float = 90.0) -> None:
     settings = SETTINGS[size]
-    world = preset_world(seed)
+    world = with_structures(preset_world(seed)) if structures else preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])
     rng = np.random.default_rng(np.random.SeedSequence([seed, 4000]))
     extent = world.extent_m
@@ -77,16 +96,22 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     total = sum(len(p.distances_m) for passes in paths.values() for p in passes.values())
     progress.start(total, f"flight ({size})")
     record: dict[str, dict] = {}
+    lifted = 0
     for name, passes in paths.items():
         record[name] = {"length_m": SCENE_LENGTHS_M.get(name, round(float(passes["learning"].distances_m[-1]), 3)),
                         "closed_loop": name in ("loop", "figure8")}
+        altitude = ALTITUDE_M
+        if structures:
+            altitude = _clear_flight_altitude(world, passes)
+            record[name]["altitude_m"] = round(altitude, 4)
+            lifted += altitude != ALTITUDE_M
         for pass_name, samples in passes.items():
             spacing, time_of_day, visit = PASSES[pass_name]
             offsets = None
             if pass_name == "localization":
                 phase = rng.uniform(0, 2 * np.pi)
                 offsets = LATERAL_OFFSET_M * np.sin(samples.distances_m / 3.0 + phase)
-            trajectory = samples.trajectory(ALTITUDE_M, 90.0, DEFAULT_SPEED_M_S, offsets)
+            trajectory = samples.trajectory(altitude, tilt_deg, DEFAULT_SPEED_M_S, offsets)
             folder = out / name / pass_name
             meta = []
             for index, pose in enumerate(trajectory.matrices()):
@@ -95,6 +120,8 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
                 view = render(world, camera, pose, visit=visit)
                 image_name = f"{index:06d}.png"
                 writer.png(folder / "images" / image_name, apply_condition(view.image, condition))
+                writer.png(folder / "masks" / image_name, view.classes)
+                writer.depth_png(folder / "depth" / image_name, view.depth, DEPTH_SCALE)
                 meta.append([image_name, f"{trajectory.timestamps[index]:.4f}", f"{samples.distances_m[index]:.4f}",
                              time_of_day, visit, frame_seed])
                 progress.advance()
@@ -104,18 +131,50 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
             record[name][pass_name] = {"frames": len(trajectory), "spacing_m": spacing, "time_of_day": time_of_day,
                                        "visit": visit, "poses": f"{name}/{pass_name}/poses.txt"}
     write_camera(out, camera)
+    options: dict[str, object] = {}
+    if structures:
+        options["structures"] = True
+    if tilt_deg != 90.0:
+        options["tilt_deg"] = float(tilt_deg)
+    # Keys new with the options go only into datasets that use them: default datasets stay byte-identical.
+    extra: dict[str, object] = {}
+    if options:
+        extra = {"depth": "<trajectory>/<pass>/depth", "masks": "<trajectory>/<pass>/masks", "depth_scale": DEPTH_SCALE,
+                 "depth_meaning": "uint16 = metres along the optical axis x depth_scale; 0 = invalid (sky, > 65.535 m)",
+                 "names": list(C.CLASS_NAMES)}
+    if structures:
+        extra["structures"] = structures_record(world, CLEARANCE_M, lifted)
+        extra["structures"]["rule"] = ("each trajectory flies at one altitude: altitude_m, or the lowest altitude "
+                                       "that keeps every frame of both passes camera_clearance_m from every solid")
+        extra["structures"].pop("lifted_poses")
+        extra["structures"]["lifted_trajectories"] = int(lifted)
     write_yaml(out / "dataset.yaml", {
-        **header("flight", seed, size),
+        **header("flight", seed, size, options or None),
         "task": "flight",
         "trajectories": record,
         "passes": ["learning", "localization"],
         "speed_m_s": DEFAULT_SPEED_M_S,
         "altitude_m": ALTITUDE_M,
-        "tilt_deg": 90.0,
+        "tilt_deg": float(tilt_deg),
         "learning_spacing_m": LEARNING_SPACING_M,
         "localization_spacing_m": LOCALIZATION_SPACING_M,
         "localization_lateral_offset_m": LATERAL_OFFSET_M,
         "timestamps": "seconds = distance along the path / speed",
         "world": world_record(world),
         "camera": camera_record(camera),
+        **extra,
     }, header="vloc synthetic dataset: flights with learning and localization passes (vloc-data generate flight)")
+
+
+def _clear_flight_altitude(world, passes: dict[str, PathSamples]) -> float:
+    """The lowest altitude >= ALTITUDE_M keeping every frame of every pass CLEARANCE_M from every solid.
+
+    Checked on the unshifted path with the clearance widened by the localization pass's
+    largest lateral offset, so the result does not depend on (or draw from) its random phase.
+    """
+    altitude = ALTITUDE_M
+    for samples in passes.values():
+        for x, y in samples.positions:
+            altitude = max(altitude, clear_altitude(world, float(x), float(y), ALTITUDE_M,
+                                                    CLEARANCE_M + LATERAL_OFFSET_M))
+    return float(altitude)

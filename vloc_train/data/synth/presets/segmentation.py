@@ -8,6 +8,14 @@ Layout: ``images/{split}/*.png``, ``masks/{split}/*.png`` (uint8 class ids, see 
 the optical axis, 0 = invalid: sky or beyond 65.535 m), ``labels/{split}/*.txt`` (YOLO boxes
 of ``box_names``), ``poses/{split}.txt`` (TUM camera-to-world, sorted file-name order),
 ``meta/{split}.csv``, ``camera.yaml``, ``dataset.yaml``.
+
+``structures=True`` (``vloc-data generate segmentation --structures``) renders the world's
+3-D solids (buildings, trees, cars, benches, poles; see ``structures.py``): masks and
+depth are those of the nearest surface, boxes are the silhouettes of the standing
+objects (``solid_labels.py``), and a camera closer than ``CLEARANCE_M`` to a solid is
+lifted straight up until it is that far above it (``structures.clear_altitude``; the
+stored pose is the lifted one). Off (the default), the files are byte-identical to the
+flat world's of earlier versions.
 """
 
 from __future__ import annotations
@@ -29,21 +37,27 @@ from vloc_train.data.synth.presets._common import (
     pose_aimed_at,
     preset_world,
     split_assignment,
+    structures_record,
+    with_structures,
     world_record,
     write_camera,
 )
 from vloc_train.data.synth.render import render
+from vloc_train.data.synth.solid_labels import solid_object_labels
+from vloc_train.data.synth.structures import clear_altitude
 
 SETTINGS = {"small": {"images": 120, "width": 320, "height": 240}, "paper": {"images": 1000, "width": 640, "height": 480}}
 TILT_RANGE_DEG = (45.0, 90.0)
 LOW_TILT_FRACTION = 0.08  # views tilted up to 20-30 degrees: sky in the frame
 ALTITUDE_RANGE_M = (6.0, 25.0)
 DEPTH_SCALE = 1000
+CLEARANCE_M = 1.0
 
 
-def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter) -> None:
+def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: BackgroundWriter,
+                  structures: bool = False) -> None:
     settings = SETTINGS[size]
-    world = preset_world(seed)
+    world = with_structures(preset_world(seed)) if structures else preset_world(seed)
     camera = default_camera(settings["width"], settings["height"])
     rng = np.random.default_rng(np.random.SeedSequence([seed, 3000]))
     total = settings["images"]
@@ -53,6 +67,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     pixel_counts = np.zeros(len(C.CLASS_NAMES), np.int64)
     box_counts = np.zeros(len(BOX_NAMES), np.int64)
     margin = 8.0
+    lifted = 0
     for index in range(total):
         split = splits[index]
         frame = side_files.next_frame(split)
@@ -62,10 +77,14 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
         yaw = float(rng.uniform(0, 360))
         aim = rng.uniform(margin, world.extent_m - margin, 2)
         pose = pose_aimed_at(aim, altitude, yaw, tilt, float(rng.uniform(-5, 5)), max_back_m=25.0)
+        if structures:
+            clear = clear_altitude(world, pose[0, 3], pose[1, 3], pose[2, 3], CLEARANCE_M)
+            lifted += clear != pose[2, 3]
+            pose[2, 3] = clear
         visit = int(rng.integers(0, 1 << 30))
         view = render(world, camera, pose, visit=visit)
         condition = random_condition(rng, 0.8)
-        labels = object_labels(world, camera, view, MIN_VISIBLE)
+        labels = (solid_object_labels if structures else object_labels)(world, camera, view, MIN_VISIBLE)
         stem = f"{frame:06d}"
         writer.png(out / "images" / split / f"{stem}.png", apply_condition(view.image, condition))
         writer.png(out / "masks" / split / f"{stem}.png", view.classes)
@@ -79,8 +98,10 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     side_files.write(out)
     write_camera(out, camera)
     total_pixels = max(1, int(pixel_counts.sum()))
+    options = {"structures": True} if structures else None
+    extra = {"structures": structures_record(world, CLEARANCE_M, lifted)} if structures else {}
     write_yaml(out / "dataset.yaml", {
-        **header("segmentation", seed, size),
+        **header("segmentation", seed, size, options),
         "path": ".",
         "train": "images/train",
         "val": "images/val",
@@ -105,4 +126,5 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
         "poses": {s: f"poses/{s}.txt" for s in side_files.poses},
         "world": world_record(world),
         "camera": camera_record(camera),
+        **extra,
     }, header="vloc synthetic dataset: segmentation + depth + boxes (vloc-data generate segmentation)")
