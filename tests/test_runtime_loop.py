@@ -174,3 +174,91 @@ def test_untrained_export_needs_an_explicit_threshold(tmp_path: Path) -> None:
     assert refused.returncode == 2 and "--threshold" in refused.stderr
     accepted = run_runtime("loop", "--model", str(path), "--images", str(images), "--threshold", "0.5", "--min-gap", "1")
     assert accepted.returncode == 0, accepted.stderr
+
+
+def _write_sequence(folder: Path, images: list[np.ndarray]) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for index, image in enumerate(images):
+        cv2.imwrite(str(folder / f"frame_{index:04d}.png"), image)
+    return folder
+
+
+def test_loop_says_which_pass_was_matched_against_which(exported, tmp_path: Path) -> None:
+    _, path = exported
+    frames = _textures(6, 4)
+    learning = _write_sequence(tmp_path / "loop" / "learning" / "images", frames)
+    localization = _write_sequence(tmp_path / "loop" / "localization" / "images", [frames[2], frames[5]])
+    alone = run_runtime("loop", "--model", str(path), "--images", str(learning), "--min-gap", "2", "--threshold", "1e-4")
+    assert alone.returncode == 0, alone.stderr
+    assert f"{learning}" in alone.stderr and "earlier frames of the same folder" in alone.stderr and "--database" in alone.stderr
+    assert {row["matched_against"] for row in csv.DictReader(alone.stdout.splitlines())} == {str(learning)}
+    mapped = run_runtime("loop", "--model", str(path), "--images", str(localization), "--database", str(learning), "--threshold", "1e-4")
+    assert mapped.returncode == 0, mapped.stderr
+    line = next(line for line in mapped.stderr.splitlines() if "against" in line)
+    assert line.index(str(localization)) < line.index(str(learning)) and "2 frames" in line and "6 map images" in line
+    rows = list(csv.DictReader(mapped.stdout.splitlines()))
+    assert [row["matched_against"] for row in rows] == [str(learning)] * 2
+    assert [int(row["best_keyframe"]) for row in rows] == [2, 5]
+
+
+def test_top_k_against_a_map_ranks_every_map_image(exported, tmp_path: Path) -> None:
+    _, path = exported
+    frames = _textures(6, 5)
+    learning = _write_sequence(tmp_path / "learning", frames)
+    localization = _write_sequence(tmp_path / "localization", [frames[4], frames[0], frames[3]])
+    out = tmp_path / "top3.csv"
+    result = run_runtime("loop", "--model", str(path), "--images", str(localization), "--database", str(learning), "--top-k", "3",
+                         "--threshold", "1e-4", "--out", str(out))  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    rows = list(csv.DictReader(out.open()))
+    assert list(rows[0]) == ["frame", "image", "rank", "keyframe", "keyframe_image", "distance", "loop", "matched_against"]
+    assert [(int(r["frame"]), int(r["rank"])) for r in rows] == [(f, k) for f in range(3) for k in (1, 2, 3)]
+    # Independent reference: the embed command's embeddings and vloc_runtime's distance, fully sorted.
+    from vloc_runtime.embedding import embedding_distance
+
+    for name, folder in (("map", learning), ("queries", localization)):
+        embedded = run_runtime("embed", "--model", str(path), "--images", str(folder), "--out", str(tmp_path / f"{name}.npy"), "--quiet")
+        assert embedded.returncode == 0, embedded.stderr
+    database, queries = np.load(tmp_path / "map.npy"), np.load(tmp_path / "queries.npy")
+    for frame, query in enumerate(queries):
+        distances = embedding_distance(query, database, "euclidean")
+        expected = np.argsort(distances, kind="stable")[:3]
+        got = [r for r in rows if int(r["frame"]) == frame]
+        assert [int(r["keyframe"]) for r in got] == list(expected)
+        np.testing.assert_allclose([float(r["distance"]) for r in got], distances[expected], rtol=1e-4, atol=1e-6)
+        assert Path(got[0]["keyframe_image"]) == learning / f"frame_{expected[0]:04d}.png"
+    assert [int(r["keyframe"]) for r in rows if r["rank"] == "1"] == [4, 0, 3]
+    assert [r["loop"] for r in rows if r["rank"] == "1"] == ["1", "1", "1"]
+    assert all(r["loop"] == "0" for r in rows if r["rank"] != "1")
+
+
+def test_top_k_over_a_sequence_keeps_the_frame_gap_and_agrees_with_the_default(exported, tmp_path: Path) -> None:
+    _, path = exported
+    frames = _textures(8, 6)
+    images = _write_sequence(tmp_path / "images", frames + frames[:3])
+    arguments = ["loop", "--model", str(path), "--images", str(images), "--min-gap", "4", "--keyframe-every", "2", "--threshold", "1e-4"]
+    default = run_runtime(*arguments)
+    ranked = run_runtime(*arguments, "--top-k", "2")
+    assert default.returncode == 0 and ranked.returncode == 0, default.stderr + ranked.stderr
+    best = list(csv.DictReader(default.stdout.splitlines()))
+    rows = list(csv.DictReader(ranked.stdout.splitlines()))
+    for frame in range(11):
+        got = [r for r in rows if int(r["frame"]) == frame]
+        searchable = [k for k in range(0, frame - 4 + 1) if k % 2 == 0]
+        if not searchable:  # nothing stored 4 frames back yet: one row saying so
+            assert len(got) == 1 and got[0]["rank"] == "0" and got[0]["keyframe"] == "-1" and got[0]["loop"] == "0"
+            continue
+        assert len(got) == min(2, len(searchable)) and all(int(r["keyframe"]) in searchable for r in got)
+        assert [float(r["distance"]) for r in got] == sorted(float(r["distance"]) for r in got)
+        # Rank 1 is the default command's best keyframe, distance and decision.
+        assert int(got[0]["keyframe"]) == int(best[frame]["best_keyframe"])
+        assert float(got[0]["distance"]) == pytest.approx(float(best[frame]["distance"]), rel=1e-5)
+        assert got[0]["loop"] == best[frame]["loop"]
+    assert [int(r["keyframe"]) for r in rows if int(r["frame"]) in (8, 10) and r["rank"] == "1"] == [0, 2]
+
+
+def test_top_k_must_be_positive(exported, tmp_path: Path) -> None:
+    _, path = exported
+    images = _write_sequence(tmp_path / "images", _textures(2, 7))
+    result = run_runtime("loop", "--model", str(path), "--images", str(images), "--top-k", "0", "--threshold", "1")
+    assert result.returncode == 2 and "--top-k" in result.stderr
