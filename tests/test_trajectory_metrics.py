@@ -9,12 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
-from vloc_runtime.formats import Trajectory, write_tum
+from vloc_runtime.errors import InputError
+from vloc_runtime.formats import Trajectory, read_trajectory, trajectory_format, write_kitti, write_tum
 from vloc_runtime.trajectory_metrics import (
     absolute_trajectory_error,
     associate,
     average_drift,
     axis_errors_cm,
+    drift_metrics,
+    path_length,
     positioning_report,
     relative_pose_error,
     trajectory_metrics,
@@ -92,6 +95,11 @@ def test_rpe_and_drift_by_hand() -> None:
     assert average_drift(estimate.matrices(), reference.matrices()) == pytest.approx(
         np.mean(0.01 * np.arange(count))
     )
+    drift = drift_metrics(estimate.matrices(), reference.matrices())
+    assert drift["avg_drift_cm"] == pytest.approx(np.mean(np.arange(count)))  # cm
+    assert drift["final_drift_cm"] == pytest.approx(10.0) and drift["path_length_m"] == pytest.approx(1.0)
+    assert drift["drift_per_100m"] == pytest.approx(10.0)  # 0.1 m after 1 m: 10 m per 100 m
+    assert drift["avg_drift_per_100m"] == pytest.approx(np.mean(0.01 * np.arange(count)) * 100)
     errors = axis_errors_cm(estimate.positions, reference.positions)
     assert (
         errors["err_x_cm"] == pytest.approx(np.mean(300 + 1.0 * np.arange(count))) and errors["err_y_cm"] == 0
@@ -223,3 +231,84 @@ def test_vloc_metrics_trajectory_command(tmp_path: Path, capsys: pytest.CaptureF
         == 2
     )
     assert "bad.tum:2" in capsys.readouterr().err
+
+
+def test_drift_matches_evo_origin_alignment() -> None:
+    """avg / final drift = evo's APE (translation) after align_origin; path length = evo's path_length."""
+    evo_metrics = evo("evo.core.metrics")
+    evo_trajectory = evo("evo.core.trajectory")
+    reference = random_walk(80, seed=4)
+    # A drifting estimate that also starts somewhere else: only the first-pose alignment may remove that.
+    drifted = Trajectory(
+        reference.timestamps,
+        reference.positions + np.cumsum(np.random.default_rng(5).normal(0, 0.03, (80, 3)), axis=0),
+        reference.quaternions,
+    )
+    estimate = transformed(drifted, Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.array([4.0, -1, 2]))
+    ref = evo_trajectory.PoseTrajectory3D(reference.positions, reference.quaternions[:, [3, 0, 1, 2]], reference.timestamps)
+    est = evo_trajectory.PoseTrajectory3D(estimate.positions, estimate.quaternions[:, [3, 0, 1, 2]], estimate.timestamps)
+    est.align_origin(ref)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    ours = trajectory_metrics(estimate, reference, align="se3")
+    assert ours["avg_drift_cm"] == pytest.approx(100 * ape.get_statistic(evo_metrics.StatisticsType.mean), rel=1e-9)
+    assert ours["avg_drift_m"] == pytest.approx(ape.get_statistic(evo_metrics.StatisticsType.mean), rel=1e-9)
+    assert ours["final_drift_cm"] == pytest.approx(100 * ape.error[-1], rel=1e-9)
+    assert ours["path_length_m"] == pytest.approx(ref.path_length, rel=1e-12) == path_length(reference.positions)
+    assert ours["drift_per_100m"] == pytest.approx(100 * ape.error[-1] / ref.path_length, rel=1e-9)
+
+
+def test_drift_uses_the_reference_time_order() -> None:
+    reference = random_walk(20)
+    estimate = perturbed(reference)
+    shuffled = np.random.default_rng(0).permutation(20)
+    shuffled_estimate = Trajectory(estimate.timestamps[shuffled], estimate.positions[shuffled], estimate.quaternions[shuffled])
+    in_order, out_of_order = trajectory_metrics(estimate, reference), trajectory_metrics(shuffled_estimate, reference)
+    for key in ("avg_drift_cm", "final_drift_cm", "path_length_m", "rpe_trans_m"):
+        assert out_of_order[key] == pytest.approx(in_order[key], rel=1e-12), key
+
+
+def _trajectory_command(*args: str) -> list[str]:
+    return ["trajectory", *args]
+
+
+def test_tum_against_kitti_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    """The issue's case: 160 poses at 40 Hz as TUM, the same flight as KITTI (line-index times)."""
+    flight = random_walk(160)
+    tum = Trajectory(flight.timestamps * 0.025, flight.positions, flight.quaternions)
+    write_tum(tmp_path / "est.tum", tum)
+    write_kitti(tmp_path / "ref.kitti", flight)
+    assert trajectory_format(tmp_path / "est.tum") == "tum" and trajectory_format(tmp_path / "ref.kitti") == "kitti"
+    code = metrics_cli.main(_trajectory_command("--est", str(tmp_path / "est.tum"), "--ref", str(tmp_path / "ref.kitti")))
+    captured = capsys.readouterr()
+    assert code == 2 and captured.out == ""
+    assert "est.tum is TUM" in captured.err and "ref.kitti is KITTI" in captured.err
+    # The library refuses the same pair on its own, by the share of matched timestamps (4 of 160 meet).
+    with pytest.raises(InputError, match=r"est \(160 poses\) and ref \(160 poses\) share 4 timestamps.*at least 80"):
+        trajectory_metrics(read_trajectory(tmp_path / "est.tum"), read_trajectory(tmp_path / "ref.kitti"), names=("est", "ref"))
+
+
+def test_too_few_shared_timestamps_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    reference = random_walk(160)  # t = 0, 1, ..., 159 s
+    estimate = Trajectory(reference.timestamps * 0.1, reference.positions, reference.quaternions)  # t = 0, 0.1, ... 15.9 s
+    write_tum(tmp_path / "ref.tum", reference)
+    write_tum(tmp_path / "est.tum", estimate)
+    arguments = _trajectory_command("--est", str(tmp_path / "est.tum"), "--ref", str(tmp_path / "ref.tum"))
+    assert metrics_cli.main(arguments) == 2
+    error = capsys.readouterr().err
+    assert "est.tum (160 poses)" in error and "ref.tum (160 poses)" in error and "share 16 timestamps" in error
+    assert "at least 80" in error
+    # The threshold is an option: 16 of 160 is enough at --min-matched 0.1.
+    assert metrics_cli.main([*arguments, "--min-matched", "0.1"]) == 0
+    assert json.loads(capsys.readouterr().out)["matched"] == 16
+    assert metrics_cli.main([*arguments, "--min-matched", "1.5"]) == 2
+    assert "--min-matched 1.5" in capsys.readouterr().err
+
+
+def test_fewer_than_three_matches_are_refused_whatever_the_share() -> None:
+    reference = random_walk(10)
+    estimate = Trajectory(np.array([0.0, 1.0, 50.0, 60.0]), reference.positions[:4], reference.quaternions[:4])
+    with pytest.raises(InputError, match="share 2 timestamps.*at least 3"):
+        trajectory_metrics(estimate, reference, min_matched=0.0)
+    two_poses = Trajectory(np.array([0.0, 1.0]), reference.positions[:2], reference.quaternions[:2])
+    assert trajectory_metrics(two_poses, reference, align="none")["matched"] == 2  # all an estimate of 2 can match

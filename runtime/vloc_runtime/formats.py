@@ -293,18 +293,23 @@ def write_kitti(path: str | os.PathLike, trajectory: Trajectory) -> None:
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def read_trajectory(path: str | os.PathLike) -> Trajectory:
-    """Read TUM or KITTI, telling them apart by the number of values on the first pose line."""
+TRAJECTORY_FORMATS = ("tum", "kitti")
+
+
+def trajectory_format(path: str | os.PathLike) -> str:
+    """``"kitti"`` when the first pose line has 12 values, else ``"tum"`` (its reader checks the 8)."""
     path = Path(path)
     if not path.is_file():
         raise FormatError(path, "trajectory file not found")
     for text in path.read_text().splitlines():
         if text.strip() and not text.lstrip().startswith("#"):
-            count = len(text.replace(",", " ").split())
-            if count == 12:
-                return read_kitti(path)
-            return read_tum(path)
+            return "kitti" if len(text.replace(",", " ").split()) == 12 else "tum"
     raise FormatError(path, "no poses found")
+
+
+def read_trajectory(path: str | os.PathLike) -> Trajectory:
+    """Read TUM or KITTI, telling them apart by the number of values on the first pose line."""
+    return read_kitti(path) if trajectory_format(path) == "kitti" else read_tum(path)
 
 
 MARKER_COLUMNS = ("id", "x", "y", "z", "size_m", "yaw_deg")

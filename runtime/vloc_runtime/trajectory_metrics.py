@@ -1,17 +1,33 @@
 """Trajectory and positioning errors: per-axis MAE in cm, ATE with Umeyama alignment, RPE, drift.
 
 Keys follow DESIGN.md: positioning ``err_x_cm err_y_cm err_z_cm err_3d_cm`` and trajectory
-``ate_rmse_m rpe_trans_m rpe_rot_deg avg_drift_m``. Definitions (the same as evo's):
+``ate_rmse_m rpe_trans_m rpe_rot_deg avg_drift_m`` (+ ``drift_per_100m``). Definitions (the
+same as evo's where evo has the metric):
 
+- Poses are matched by timestamp (:func:`associate`) and taken in the reference's time order.
 - ATE: RMSE of the position differences after aligning the estimate to the reference
   (Umeyama 1991: least-squares rotation + translation, ``sim3`` adds a scale).
 - RPE over every overlapping frame pair (i, i + ``delta``) (TUM's evaluate_rpe; evo with
   ``--all_pairs``): E_i = (Q_i^-1 Q_{i+d})^-1 (P_i^-1 P_{i+d}) for the reference Q and
   estimate P; ``rpe_trans_m`` is the RMSE of |trans(E_i)|, ``rpe_rot_deg`` the RMSE of its angle.
-- ``avg_drift_m``: the mean position error when only the FIRST poses are made to coincide
-  (no global fit), i.e. how far a dead-reckoning estimate wanders on average.
+- Drift (seed 000's Table III "average drift"): the estimate is moved rigidly so that its
+  first matched pose coincides with the reference's, P'_i = (Q_0 P_0^-1) P_i (evo's
+  ``align_origin``; the identity when the estimate starts at the true pose, as a VO seeded
+  with it does), and nothing else is fitted. e_i = |c(P'_i) - c(Q_i)| is the camera-centre
+  error of matched frame i. ``avg_drift_m`` / ``avg_drift_cm`` = mean of e_i over the matched
+  frames; ``final_drift_cm`` = e at the last matched frame (the flight's end);
+  ``path_length_m`` = the reference's arc length over the matched frames (sum of
+  |c(Q_i+1) - c(Q_i)|, evo's ``path_length``); ``drift_per_100m`` = final drift / path
+  length x 100 (metres of end-point error per 100 m flown, i.e. percent);
+  ``avg_drift_per_100m`` = mean drift / path length x 100, likewise.
 - per-axis errors are mean absolute differences of camera centres, in centimetres, over the
   frames that were localised; ``localised_share`` is localised frames / reference frames.
+
+Refusals (:class:`InputError`, naming both trajectories and the counts): fewer matched poses
+than ``min_matched`` x the estimate's poses (default half), or fewer than 3 (or fewer than the
+estimate has, when it has under 3) -- e.g. a TUM file against a KITTI file, whose line-index
+"timestamps" meet a few TUM times by chance. ``vloc-metrics trajectory`` also refuses two
+files of different formats (:func:`vloc_runtime.formats.trajectory_format`).
 """
 
 from __future__ import annotations
@@ -21,9 +37,11 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from vloc_runtime.errors import InputError
 from vloc_runtime.formats import Trajectory
 
 ALIGNMENTS = ("se3", "sim3", "none")
+DEFAULT_MIN_MATCHED = 0.5  # share of the estimate's poses that must find a reference timestamp
 
 
 def associate(
@@ -111,14 +129,50 @@ def relative_pose_error(estimate: np.ndarray, reference: np.ndarray, delta: int 
     return float(np.sqrt(np.mean(np.square(translations)))), float(np.sqrt(np.mean(np.square(angles))))
 
 
-def average_drift(estimate: np.ndarray, reference: np.ndarray) -> float:
-    """Mean position error (m) after moving the estimate so its first pose coincides with the reference's."""
+def drift_errors(estimate: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Per-frame camera-centre errors (m) after moving the estimate so its first pose coincides with the reference's."""
     estimate, reference = np.asarray(estimate, float), np.asarray(reference, float)
     if len(estimate) == 0:
-        return math.nan
+        return np.zeros(0)
     correction = reference[0] @ np.linalg.inv(estimate[0])
     moved = np.einsum("ij,njk->nik", correction, estimate)
-    return float(np.mean(np.linalg.norm(moved[:, :3, 3] - reference[:, :3, 3], axis=1)))
+    return np.linalg.norm(moved[:, :3, 3] - reference[:, :3, 3], axis=1)
+
+
+def average_drift(estimate: np.ndarray, reference: np.ndarray) -> float:
+    """Mean position error (m) after moving the estimate so its first pose coincides with the reference's."""
+    errors = drift_errors(estimate, reference)
+    return float(np.mean(errors)) if len(errors) else math.nan
+
+
+def path_length(positions: np.ndarray) -> float:
+    """Arc length (m) of an (N, 3) polyline."""
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    return float(np.sum(np.linalg.norm(np.diff(positions, axis=0), axis=1)))
+
+
+def drift_metrics(estimate: np.ndarray, reference: np.ndarray) -> dict[str, float]:
+    """Seed 000's drift figures for matched (N, 4, 4) poses in time order (definitions in the module docstring)."""
+    errors = drift_errors(estimate, reference)
+    if len(errors) == 0:
+        return {key: math.nan for key in ("avg_drift_m", "avg_drift_cm", "final_drift_cm", "path_length_m", "drift_per_100m", "avg_drift_per_100m")}
+    length = path_length(np.asarray(reference, float)[:, :3, 3])
+    mean, final = float(np.mean(errors)), float(errors[-1])
+    return {
+        "avg_drift_m": mean,
+        "avg_drift_cm": mean * 100.0,
+        "final_drift_cm": final * 100.0,
+        "path_length_m": length,
+        "drift_per_100m": final / length * 100.0 if length > 0 else math.nan,
+        "avg_drift_per_100m": mean / length * 100.0 if length > 0 else math.nan,
+    }
+
+
+def required_matches(estimate_poses: int, min_matched: float = DEFAULT_MIN_MATCHED) -> int:
+    """Matched poses needed: ``min_matched`` x the estimate's poses (rounded up), and at least min(3, poses)."""
+    if not 0.0 <= min_matched <= 1.0:
+        raise InputError(f"min_matched {min_matched}: expected a share of the estimate's poses in [0, 1]")
+    return max(math.ceil(min_matched * estimate_poses - 1e-9), min(3, estimate_poses))
 
 
 def trajectory_metrics(
@@ -127,19 +181,30 @@ def trajectory_metrics(
     align: str = "se3",
     delta: int = 1,
     max_time_difference: float = 0.01,
+    min_matched: float = DEFAULT_MIN_MATCHED,
+    names: tuple[str, str] = ("estimate", "reference"),
 ) -> dict[str, float]:
-    """ATE, RPE, drift and per-axis errors for an estimate against a reference trajectory."""
+    """ATE, RPE, drift and per-axis errors for an estimate against a reference trajectory.
+
+    Refuses (InputError) an estimate of which fewer than :func:`required_matches` poses find a
+    reference timestamp within ``max_time_difference``; ``names`` name the two in the message.
+    """
     est_index, ref_index = associate(estimate, reference, max_time_difference)
     matched = len(est_index)
+    needed = required_matches(len(estimate), min_matched)
+    if matched == 0 or matched < needed:
+        raise InputError(
+            f"{names[0]} ({len(estimate)} poses) and {names[1]} ({len(reference)} poses) share {matched} timestamps "
+            f"within {max_time_difference} s; at least {needed} needed (min matched {min_matched:g} of the estimate's "
+            "poses, and 3): check that both use the same time base and format"
+        )
+    order = np.argsort(reference.timestamps[ref_index], kind="stable")  # the reference's time order
+    est_index, ref_index = est_index[order], ref_index[order]
     result: dict[str, float] = {
         "frames": len(reference),
         "matched": matched,
         "localised_share": matched / len(reference) if len(reference) else 0.0,
     }
-    if matched == 0:
-        raise ValueError(
-            "no estimated pose matches a reference timestamp; check that both files use the same time base"
-        )
     est_matrices = estimate.matrices()[est_index]
     ref_matrices = reference.matrices()[ref_index]
     est_positions, ref_positions = est_matrices[:, :3, 3], ref_matrices[:, :3, 3]
@@ -149,9 +214,10 @@ def trajectory_metrics(
     else:
         result["ate_rmse_m"] = math.nan
     result["rpe_trans_m"], result["rpe_rot_deg"] = relative_pose_error(est_matrices, ref_matrices, delta)
-    result["avg_drift_m"] = average_drift(est_matrices, ref_matrices)
+    result.update(drift_metrics(est_matrices, ref_matrices))
     result["align"] = align
     result["rpe_delta_frames"] = delta
+    result["min_matched"] = min_matched
     return result
 
 
