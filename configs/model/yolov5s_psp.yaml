@@ -1,6 +1,11 @@
 # YOLOv5s + PSPNet segmentation head (seed 003, Table II's best row), multi-task by default:
-# Detect head on P3/P4/P5 + pyramid pooling (bins 1, 2, 3, 6) on P3 with an auxiliary head (0.4)
-# on the stride-16 stage. Set det_classes: 0 for segmentation only.
+# Detect head on P3/P4/P5 + PSPNet (Zhao et al. 2017) on P3 (stride 8, 128 channels for yolov5s):
+# pyramid pooling bins 1, 2, 3, 6 (each pool -> 1x1 conv BN ReLU to 32 channels -> bilinear up),
+# concat -> 3x3 conv 512 wide (the paper's) -> dropout 0.1 -> 1x1; auxiliary head (3x3 conv 64,
+# a quarter of its input as PSPNet's 1024 -> 256) on the stride-16 stage, loss weight 0.4, training only.
+# Where it differs from the paper: the features are YOLOv5s's P3, not a dilated ResNet's 2048-channel
+# stride-8 map, so the pyramid branches are 32 wide (1/4 of the input, the paper's ratio) instead of 512.
+# Set det_classes: 0 for segmentation only.
 _target_: vloc_train.lit.segment.SegmentationModule
 # Class counts of the synthetic segmentation set (12 pixel classes, 5 box classes); checked
 # against the dataset at setup. null = take them from the dataset (then vloc-bench cannot build it).
@@ -13,7 +18,9 @@ ignore_index: 255
 scale: s
 # psp | deeplabv3p | bisenetv2
 head: psp
-head_channels: 128
+# width of the head's main layer: PSPNet's 3x3 conv after the pyramid (512 in the paper)
+head_channels: 512
+# weight of each training-only head's cross-entropy (PSPNet's auxiliary head: 0.4); 0 builds none
 aux_weight: 0.4
 output_stride: 16
 # Multi-task loss = seg_weight * CE(+aux) + det_weight * YOLOv5 detection loss.

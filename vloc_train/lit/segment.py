@@ -95,7 +95,9 @@ class SegmentationModule(VlocModule):
         seg_classes / det_classes: class counts (0 switches the part off; null = from the dataset).
         class_names / box_names / palette / ignore_index: dataset facts, filled from the datamodule when null.
         scale: YOLOv5 scale (n, s, ...). head: psp | deeplabv3p | bisenetv2.
-        head_channels: width of the segmentation head. aux_weight: PSPNet's auxiliary loss weight (0.4).
+        head_channels: width of the head's main layer (PSPNet's 3x3 conv 512, DeepLabV3+'s ASPP/decoder 256,
+            BiSeNetV2's C_t 1024). aux_weight: weight of each training-only head's loss (PSPNet's auxiliary
+            head 0.4, BiSeNetV2's four boosters 1.0); 0 builds none.
         output_stride: DeepLabV3+ ASPP stride (16: dilations 6/12/18, 8: 12/24/36).
         seg_weight / det_weight: multi-task loss weights. box_loss: giou (seed 003) | ciou.
         optimizer: sgd | adamw; lr, momentum, weight_decay; warmup_epochs then cosine to lr * min_lr_ratio.
@@ -121,7 +123,7 @@ class SegmentationModule(VlocModule):
         ignore_index: int | None = 255,
         scale: str = "s",
         head: str = "psp",
-        head_channels: int = 128,
+        head_channels: int = 512,
         aux_weight: float = 0.4,
         output_stride: int = 16,
         seg_weight: float = 1.0,
@@ -167,7 +169,7 @@ class SegmentationModule(VlocModule):
     def _build(self) -> None:
         hp = self.hparams
         self.network = YoloV5MultiTask(int(hp.seg_classes), int(hp.det_classes), hp.scale, hp.head, hp.head_channels,
-                                       aux_head=hp.head == "psp" and hp.aux_weight > 0, output_stride=hp.output_stride)
+                                       aux_head=hp.aux_weight > 0, output_stride=hp.output_stride)
         if hp.bn_momentum is not None:
             for module in self.network.modules():
                 if isinstance(module, nn.BatchNorm2d):
@@ -387,7 +389,7 @@ class SegmentationModule(VlocModule):
     def export_model(self) -> nn.Module:
         if self.network is None:
             raise ValueError("the network is not built (class counts unknown); load a trained checkpoint")
-        network = fuse_model(copy.deepcopy(self.network).cpu())
+        network = fuse_model(copy.deepcopy(self.network).cpu().remove_training_heads())
         return MultiTaskExport(network, self.hparams.export_seg_output).eval()
 
     def export_example_input(self, batch_size: int = 1) -> torch.Tensor:

@@ -1,13 +1,18 @@
 """Segmentation heads on YOLOv5 features, and the multi-task YOLOv5 network of seed 003.
 
-Every head reads the shared trunk's features (backbone stages at strides 4/8/16/32 and the
-PAN outputs P3/P4/P5) and returns class logits at the input resolution:
+The trunk gives backbone stages at strides 4/8/16/32 and the PAN outputs P3/P4/P5. Every head
+returns class logits at the input resolution and a dict of training-only auxiliary logits
+(empty in eval mode, so neither the export nor the runtime sees them):
 
-- ``psp``: PSPNet pyramid pooling (bins 1, 2, 3, 6) on P3, auxiliary head on the stride-16 stage.
-- ``deeplabv3p``: ASPP on P4 (output stride 16: dilations 6, 12, 18) or P3 (output stride 8:
-  12, 24, 36) plus the stride-4 stage reduced to 48 channels by a 1x1 conv.
-- ``bisenetv2``: a detail branch on the image (64, 64, 128 channels at strides 2, 4, 8) fused with
-  the semantic features (P5 + context embedding) by bilateral guided aggregation (128 channels).
+- ``psp``: PSPNet (Zhao et al. 2017) on P3 (stride 8): pyramid pooling bins 1, 2, 3, 6 (each
+  AdaptiveAvgPool -> 1x1 Conv-BN-ReLU to 1/4 of the input width -> bilinear upsampling), concat
+  with P3 -> 3x3 conv (512 wide, the paper's) -> dropout 0.1 -> 1x1; auxiliary head (``aux``,
+  loss weight 0.4) on the stride-16 backbone stage.
+- ``deeplabv3p``: DeepLabV3+ (Chen et al. 2018): ASPP (256) on P4 (output stride 16: dilations 6, 12,
+  18) or P3 (output stride 8: 12, 24, 36), the stride-4 stage reduced to 48 channels by a 1x1
+  conv, two 3x3 decoder convs (256). No auxiliary head (the paper has none).
+- ``bisenetv2``: the whole BiSeNetV2 (Yu et al. 2021) on the image, see
+  :mod:`vloc_train.models.bisenetv2`; booster heads in training.
 
 :class:`YoloV5MultiTask` combines them with the anchor-based Detect head; either part can be
 switched off (segmentation-only, or the detection-only ``yolov5s``/``yolov5n`` rows).
@@ -21,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from vloc_train.models.bisenetv2 import BiSeNetV2Head
 from vloc_train.models.blocks import Conv
 from vloc_train.models.yolov5 import YOLOV5_ANCHORS, YOLOV5_STRIDES, CSPDarknet, YoloV5Detect, YoloV5PAN
 
@@ -98,18 +104,31 @@ class PyramidPooling(nn.Module):
 
 
 class PSPHead(nn.Module):
-    def __init__(self, in_channels: int, aux_channels: int, num_classes: int, mid_channels: int = 128,
+    """PSPNet's head: pyramid pooling, 3x3 conv ``mid_channels`` wide (512 in the paper), dropout 0.1, 1x1.
+
+    The auxiliary head (3x3 conv to a quarter of its input width, as PSPNet's 1024 -> 256 on
+    res4b22, dropout 0.1, 1x1) reads the stride-16 stage and runs in training only.
+    """
+
+    uses_trunk = True
+
+    def __init__(self, in_channels: int, aux_channels: int, num_classes: int, mid_channels: int = 512,
                  bins: Sequence[int] = (1, 2, 3, 6), dropout: float = 0.1, auxiliary: bool = True):
         super().__init__()
         self.pyramid = PyramidPooling(in_channels, bins)
         self.classify = ClassifierHead(self.pyramid.out_channels, mid_channels, num_classes, dropout)
         self.auxiliary = ClassifierHead(aux_channels, max(aux_channels // 4, 32), num_classes, dropout) if auxiliary else None
 
-    def forward(self, stages: Sequence[torch.Tensor], pan: Sequence[torch.Tensor], image: torch.Tensor):
+    def remove_training_heads(self) -> None:
+        """Drop the auxiliary head (it never runs in eval mode; the export carries no weights for it)."""
+        self.auxiliary = None
+
+    def forward(self, stages: Sequence[torch.Tensor], pan: Sequence[torch.Tensor],
+                image: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         logits = _upsample(self.classify(self.pyramid(pan[0])), image.shape[-2:])
-        aux = None
+        aux: dict[str, torch.Tensor] = {}
         if self.auxiliary is not None and self.training:
-            aux = _upsample(self.auxiliary(stages[2]), image.shape[-2:])
+            aux["aux"] = _upsample(self.auxiliary(stages[2]), image.shape[-2:])
         return logits, aux
 
 
@@ -131,6 +150,10 @@ class ASPP(nn.Module):
 
 
 class DeepLabV3PlusHead(nn.Module):
+    """ASPP on the high-level map, upsampled to stride 4, concat with the 48-channel low-level projection, two 3x3 convs, 1x1."""
+
+    uses_trunk = True
+
     def __init__(self, high_channels: int, low_channels: int, num_classes: int, output_stride: int = 16,
                  aspp_channels: int = 256, low_level_channels: int = 48, decoder_channels: int = 256):
         super().__init__()
@@ -145,123 +168,79 @@ class DeepLabV3PlusHead(nn.Module):
         )
         self.classifier = nn.Conv2d(decoder_channels, num_classes, 1)
 
-    def forward(self, stages: Sequence[torch.Tensor], pan: Sequence[torch.Tensor], image: torch.Tensor):
+    def remove_training_heads(self) -> None:
+        """DeepLabV3+ has no training-only heads."""
+
+    def forward(self, stages: Sequence[torch.Tensor], pan: Sequence[torch.Tensor],
+                image: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         high = pan[0] if self.output_stride == 8 else pan[1]
         low = self.low_level(stages[0])
         context = _upsample(self.aspp(high), low.shape[-2:])
         logits = self.classifier(self.decoder(torch.cat((context, low), dim=1)))
-        return _upsample(logits, image.shape[-2:]), None
-
-
-class DetailBranch(nn.Module):
-    """BiSeNetV2 detail branch: three stages of 3x3 convs (first stride 2), wide and shallow, stride 8."""
-
-    def __init__(self, in_channels: int = 3, channels: Sequence[int] = (64, 64, 128)):
-        super().__init__()
-        layers: list[nn.Module] = []
-        previous = in_channels
-        for stage, width in enumerate(channels):
-            repeats = 2 if stage == 0 else 3
-            for index in range(repeats):
-                layers.append(Conv(previous, width, 3, 2 if index == 0 else 1, activation=nn.ReLU(inplace=True)))
-                previous = width
-        self.layers = nn.Sequential(*layers)
-        self.out_channels = previous
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.layers(x)
-
-
-class BilateralGuidedAggregation(nn.Module):
-    """BiSeNetV2's BGA: each branch gates the other at its own resolution, then the two are summed."""
-
-    def __init__(self, channels: int = 128, semantic_scale: int = 4):
-        super().__init__()
-        self.semantic_scale = semantic_scale
-        self.detail_keep = nn.Sequential(Conv(channels, channels, 3, groups=channels, activation=False),
-                                         nn.Conv2d(channels, channels, 1))
-        self.detail_down = nn.Sequential(Conv(channels, channels, 3, 2, activation=False),
-                                         nn.AvgPool2d(3, 2, 1, ceil_mode=False))
-        self.semantic_keep = nn.Sequential(Conv(channels, channels, 3, groups=channels, activation=False),
-                                           nn.Conv2d(channels, channels, 1))
-        self.semantic_up = Conv(channels, channels, 3, activation=False)
-        self.merge = Conv(channels, channels, 3, activation=nn.ReLU(inplace=True))
-
-    def forward(self, detail: torch.Tensor, semantic: torch.Tensor) -> torch.Tensor:
-        size = detail.shape[-2:]
-        semantic_gate = torch.sigmoid(_upsample(self.semantic_up(semantic), size))
-        left = self.detail_keep(detail) * semantic_gate
-        down = self.detail_down(detail)
-        right = down * torch.sigmoid(_upsample(self.semantic_keep(semantic), down.shape[-2:]))
-        return self.merge(left + _upsample(right, size))
-
-
-class BiSeNetV2Head(nn.Module):
-    def __init__(self, semantic_channels: int, num_classes: int, detail_channels: Sequence[int] = (64, 64, 128),
-                 aggregation_channels: int = 128, mid_channels: int = 128):
-        super().__init__()
-        self.detail = DetailBranch(3, detail_channels)
-        self.detail_project = (
-            nn.Identity() if self.detail.out_channels == aggregation_channels
-            else Conv(self.detail.out_channels, aggregation_channels, 1)
-        )
-        self.semantic_project = Conv(semantic_channels, aggregation_channels, 1, activation=nn.ReLU(inplace=True))
-        # context embedding: global average -> BN -> 1x1, added back (BiSeNetV2's CE block)
-        self.context = nn.Sequential(nn.BatchNorm2d(aggregation_channels), Conv(aggregation_channels, aggregation_channels, 1,
-                                                                              activation=nn.ReLU(inplace=True)))
-        self.aggregate = BilateralGuidedAggregation(aggregation_channels)
-        self.classify = ClassifierHead(aggregation_channels, mid_channels, num_classes, dropout=0.1)
-
-    def forward(self, stages: Sequence[torch.Tensor], pan: Sequence[torch.Tensor], image: torch.Tensor):
-        semantic = self.semantic_project(pan[2])
-        semantic = semantic + self.context(semantic.mean(dim=(2, 3), keepdim=True))
-        detail = self.detail_project(self.detail(image))
-        return _upsample(self.classify(self.aggregate(detail, semantic)), image.shape[-2:]), None
+        return _upsample(logits, image.shape[-2:]), {}
 
 
 class YoloV5MultiTask(nn.Module):
     """YOLOv5 (backbone + PAN) with a Detect head and/or a segmentation head.
 
     ``forward`` returns a dict: ``detect`` (raw maps in training, decoded (N, A, 5 + nc) in eval),
-    ``seg`` (logits (N, classes, H, W) at the input size) and, in training with PSPNet, ``aux``.
+    ``seg`` (logits (N, classes, H, W) at the input size) and, in training, ``aux``: a dict of the
+    training-only logits (PSPNet's ``aux``, BiSeNetV2's ``booster_*``) when the head has any.
+
+    ``head_channels`` is the width of the head's main layer: PSPNet's 3x3 conv after the pyramid
+    (512 in the paper), DeepLabV3+'s ASPP and decoder (256), BiSeNetV2's segmentation head ``C_t``
+    (1024). ``aux_head`` switches PSPNet's auxiliary head and BiSeNetV2's boosters on
+    (DeepLabV3+ has none). The trunk is built only when a part reads it: a segmentation-only
+    BiSeNetV2 is BiSeNetV2 alone.
     """
 
     def __init__(self, seg_classes: int = 0, det_classes: int = 0, scale: str = "s", head: str = "psp",
-                 head_channels: int = 128, aux_head: bool = True, output_stride: int = 16,
+                 head_channels: int = 512, aux_head: bool = True, output_stride: int = 16,
                  anchors: Sequence[Sequence[float]] = YOLOV5_ANCHORS):
         super().__init__()
         if seg_classes <= 0 and det_classes <= 0:
             raise ValueError("enable at least one task: seg_classes > 0 and/or det_classes > 0")
+        if seg_classes > 0 and head not in SEGMENTATION_HEADS:
+            raise ValueError(f"unknown segmentation head {head!r}; choose from {', '.join(SEGMENTATION_HEADS)}")
         self.seg_classes, self.det_classes, self.head_name = seg_classes, det_classes, head
-        self.backbone = CSPDarknet(scale)
-        self.neck = YoloV5PAN(scale)
-        stage_channels, pan_channels = self.backbone.stage_channels, self.neck.out_channels
+        needs_trunk = det_classes > 0 or head != "bisenetv2"
+        self.backbone = CSPDarknet(scale) if needs_trunk else None
+        self.neck = YoloV5PAN(scale) if needs_trunk else None
         self.detect = (
-            YoloV5Detect(det_classes, pan_channels, tuple(tuple(a) for a in anchors), YOLOV5_STRIDES) if det_classes > 0 else None
+            YoloV5Detect(det_classes, self.neck.out_channels, tuple(tuple(a) for a in anchors), YOLOV5_STRIDES)
+            if det_classes > 0 else None
         )
         self.segment: nn.Module | None = None
         if seg_classes > 0:
-            if head == "psp":
-                self.segment = PSPHead(pan_channels[0], stage_channels[2], seg_classes, head_channels, auxiliary=aux_head)
-            elif head == "deeplabv3p":
-                high = pan_channels[0] if output_stride == 8 else pan_channels[1]
-                self.segment = DeepLabV3PlusHead(high, stage_channels[0], seg_classes, output_stride,
-                                                 aspp_channels=head_channels * 2, decoder_channels=head_channels * 2)
-            elif head == "bisenetv2":
-                self.segment = BiSeNetV2Head(pan_channels[2], seg_classes, mid_channels=head_channels)
+            if head == "bisenetv2":
+                self.segment = BiSeNetV2Head(seg_classes, head_channels=head_channels, boosters=aux_head)
             else:
-                raise ValueError(f"unknown segmentation head {head!r}; choose from {', '.join(SEGMENTATION_HEADS)}")
+                stage_channels, pan_channels = self.backbone.stage_channels, self.neck.out_channels
+                if head == "psp":
+                    self.segment = PSPHead(pan_channels[0], stage_channels[2], seg_classes, head_channels, auxiliary=aux_head)
+                else:
+                    high = pan_channels[0] if output_stride == 8 else pan_channels[1]
+                    self.segment = DeepLabV3PlusHead(high, stage_channels[0], seg_classes, output_stride,
+                                                     aspp_channels=head_channels, decoder_channels=head_channels)
 
-    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor | list[torch.Tensor]]:
-        stages = self.backbone.forward_stages(image)
-        pan = self.neck(*stages[1:])
-        outputs: dict[str, torch.Tensor | list[torch.Tensor]] = {}
+    def remove_training_heads(self) -> YoloV5MultiTask:
+        """Drop the heads that run in training only (auxiliary, boosters); eval outputs are unchanged."""
+        if self.segment is not None:
+            self.segment.remove_training_heads()
+        return self
+
+    def forward(self, image: torch.Tensor) -> dict[str, torch.Tensor | list[torch.Tensor] | dict[str, torch.Tensor]]:
+        stages = pan = None
+        if self.backbone is not None:
+            stages = self.backbone.forward_stages(image)
+            pan = self.neck(*stages[1:])
+        outputs: dict[str, torch.Tensor | list[torch.Tensor] | dict[str, torch.Tensor]] = {}
         if self.detect is not None:
             outputs["detect"] = self.detect(pan)
         if self.segment is not None:
             logits, aux = self.segment(stages, pan, image)
             outputs["seg"] = logits
-            if aux is not None:
+            if aux:
                 outputs["aux"] = aux
         return outputs
 
