@@ -15,6 +15,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "map": ("vloc_runtime.commands.map", "voxel-fused semantic point cloud (PLY) and top view from masks, depth and poses"),
     "pnp": ("vloc_runtime.commands.pnp", "UAV position from detected markers with solvePnP"),
     "calibrate": ("vloc_runtime.commands.calibrate", "camera calibration (Zhang + LM) from chessboard or ChArUco images"),
+    "map-build": ("vloc_runtime.commands.map_build", "keyframe map (pose + Siamese embedding every LSR metres) of a learning flight"),
+    "localize": ("vloc_runtime.commands.localize", "visual odometry corrected by Siamese loop closures against a keyframe map"),
 }
 
 

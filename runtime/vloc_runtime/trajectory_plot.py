@@ -18,7 +18,7 @@ import numpy as np
 from vloc_runtime.formats import atomic_write_bytes
 
 # BGR colours for the usual paths; others cycle through the rest.
-PATH_COLOURS = {"truth": (40, 40, 40), "vo": (40, 40, 220), "corrected": (200, 120, 20), "map": (170, 170, 170)}
+PATH_COLOURS = {"truth": (60, 60, 60), "vo": (40, 40, 220), "corrected": (200, 120, 20), "map": (200, 200, 200)}
 _OTHER_COLOURS = ((30, 150, 30), (160, 40, 160), (20, 140, 200), (120, 80, 40))
 _ACCEPTED = (40, 170, 40)
 _QUERIED = (150, 150, 150)
@@ -96,7 +96,9 @@ def draw_top_view(
         xy = np.asarray(path, dtype=np.float64)[:, :2]
         xy = xy[np.all(np.isfinite(xy), axis=1)]
         if len(xy):
-            cv2.polylines(image, [pixel(xy).reshape(-1, 1, 2)], False, colour, 2, cv2.LINE_AA)
+            # The truth is drawn wider so a corrected path lying on it leaves it visible.
+            width = 5 if name == "truth" else 2
+            cv2.polylines(image, [pixel(xy).reshape(-1, 1, 2)], False, colour, width, cv2.LINE_AA)
             cv2.circle(image, tuple(int(c) for c in pixel(xy[0])[0]), 5, colour, 1, cv2.LINE_AA)
         legend.append((name, colour))
     for mark in loops:
@@ -109,12 +111,20 @@ def draw_top_view(
             cv2.circle(image, centre, 4, _QUERIED, 1, cv2.LINE_AA)
     if loops:
         legend += [("accepted loop", _ACCEPTED), ("query, no loop", _QUERIED)]
+    top = 44
+    if legend:
+        cv2.rectangle(image, (size_px - 200, top - 16), (size_px - 8, top + 18 * len(legend) - 8), (255, 255, 255), -1)
+        cv2.rectangle(image, (size_px - 200, top - 16), (size_px - 8, top + 18 * len(legend) - 8), (200, 200, 200), 1)
     for row, (name, colour) in enumerate(legend):
-        y = 22 + 18 * row
+        y = top + 18 * row
         cv2.line(image, (size_px - 190, y - 4), (size_px - 165, y - 4), colour, 3, cv2.LINE_AA)
         cv2.putText(image, name, (size_px - 158, y), font, 0.45, (40, 40, 40), 1, cv2.LINE_AA)
     if title:
-        cv2.putText(image, title, (margin_px, 24), font, 0.55, (20, 20, 20), 1, cv2.LINE_AA)
+        # Shrink a long title (e.g. two folder paths) to the image width.
+        font_scale = 0.5
+        while font_scale > 0.3 and cv2.getTextSize(title, font, font_scale, 1)[0][0] > size_px - 20:
+            font_scale -= 0.02
+        cv2.putText(image, title, (10, 20), font, font_scale, (20, 20, 20), 1, cv2.LINE_AA)
     return image
 
 
