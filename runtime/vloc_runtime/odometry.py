@@ -246,12 +246,12 @@ class VisualOdometry:
         if not math.isfinite(timestamp) or timestamp <= self._last_timestamp:
             raise InputError(f"frame {self._frame + 1}: timestamp {timestamp!r} must be finite and after "
                              f"{self._last_timestamp!r}")
+        self.scale.altitude_at(timestamp)  # the scale source must cover every frame: refuse before any state changes
         self._frame += 1
         self._last_timestamp = timestamp
         if self._previous_grey is None:
             if self._pose is None:
                 self._pose = nadir_pose(self.scale.altitude_at(timestamp))
-            self.scale.altitude_at(timestamp)  # refuse a timestamp the scale source does not cover, now
             self._restart_reference(grey, np.zeros((0, 2), np.float32), timestamp)
             return self._step(timestamp, None, "init", len(self._previous_points), 0, 0.0, start)
 
@@ -406,6 +406,16 @@ class VisualOdometry:
         rotated = rotated[:, :2] / rotated[:, 2:3]
         return float(np.median(np.linalg.norm(rotated - current, axis=1)))
 
+    def _is_pure_rotation(self, homography: np.ndarray, reference: np.ndarray, current: np.ndarray) -> bool:
+        """Whether the rotation closest to the homography alone explains the motion (within min_parallax_px).
+
+        In normalised coordinates H = R + t n^T / d has middle singular value 1; with t -> 0 it becomes R.
+        """
+        normalised = self._camera_matrix_inv @ homography @ self._camera_matrix
+        u, singular, vt = np.linalg.svd(normalised / np.sign(np.linalg.det(normalised)))
+        rotation = u @ np.diag([1.0, 1.0, np.linalg.det(u @ vt)]) @ vt
+        return self._rotation_compensated_parallax(reference, current, rotation) < self.config.min_parallax_px
+
     def _homography_motion(self, reference: np.ndarray, current: np.ndarray, altitude: float):
         homography, mask = cv2.findHomography(
             reference, current, cv2.RANSAC, self.config.ransac_threshold_px,
@@ -416,6 +426,8 @@ class VisualOdometry:
         inliers = mask.reshape(-1).astype(bool)
         if inliers.sum() < self.config.min_inliers:
             return "few_inliers", None, inliers, homography
+        if self._is_pure_rotation(homography, reference[inliers], current[inliers]):
+            return "pure_rotation", None, inliers, homography  # the plane's normal is undefined without translation
         _, rotations, translations, normals = cv2.decomposeHomographyMat(homography, self._camera_matrix)
         reference_in = reference[inliers]
         rays = np.column_stack([reference_in, np.ones(len(reference_in))]) @ self._camera_matrix_inv.T
@@ -432,8 +444,6 @@ class VisualOdometry:
         if best is None:
             return "no_solution", None, inliers, homography
         rotation, translation_over_distance = best
-        if self._rotation_compensated_parallax(reference_in, current[inliers], rotation) < self.config.min_parallax_px:
-            return "pure_rotation", None, inliers, homography
         return "ok", _relative_from_motion(rotation, translation_over_distance * altitude), inliers, homography
 
     def _essential_motion(self, reference: np.ndarray, current: np.ndarray, altitude: float):
@@ -446,6 +456,12 @@ class VisualOdometry:
         ransac_inliers = mask.reshape(-1).astype(bool)
         if ransac_inliers.sum() < self.config.min_inliers:
             return "few_inliers", None, ransac_inliers
+        # an essential matrix is undefined without translation: test a rotation-only homography first
+        homography, homography_mask = cv2.findHomography(reference, current, cv2.RANSAC, self.config.ransac_threshold_px)
+        if homography is not None and homography_mask.sum() >= ransac_inliers.sum():
+            explained = homography_mask.reshape(-1).astype(bool)
+            if self._is_pure_rotation(homography, reference[explained], current[explained]):
+                return "pure_rotation", None, explained
         wanted = self.config.cheirality_ratio * ransac_inliers.sum()
         best = self._best_essential_pose(essential, reference, current, mask, wanted)
         if best is None:
@@ -509,7 +525,7 @@ class VisualOdometry:
         """A planar scene fits two essential matrices equally well and RANSAC may return the wrong one: re-solve
         five-point samples of the inliers (all their roots) until a physically valid candidate turns up."""
         indices = np.flatnonzero(ransac_inliers)
-        rng = np.random.default_rng(self._frame)  # deterministic per frame
+        rng = np.random.default_rng(max(self._frame, 0))  # deterministic per frame
         mask = ransac_inliers.astype(np.uint8).reshape(-1, 1)
         for _ in range(self.config.essential_resamples):
             sample = rng.choice(indices, 5, replace=False)
