@@ -33,6 +33,25 @@ def default_onnx_path(ckpt_path: Path, experiment: str) -> Path:
     return run_dir / f"{experiment or ckpt_path.stem}.onnx"
 
 
+def provenance_of(ckpt_path: Path, checkpoint: dict, run_config: dict) -> dict[str, str]:
+    """``exported_from``: the checkpoint, and the config hash and commit of the run that trained it.
+
+    The hash is the one the run recorded (its metrics.json carries the same), never recomputed
+    here from the partial config a checkpoint keeps; a checkpoint of a run that recorded none
+    says "unknown". ``export_git_sha`` is the code that exported, when it differs from the run's.
+    """
+    trained_with = str(run_config.get("git_sha") or provenance.UNKNOWN)
+    exporter = provenance.git_sha()
+    exported_from = {
+        "checkpoint": str(ckpt_path), "config_hash": str(run_config.get("config_hash") or provenance.UNKNOWN),
+        "git_sha": trained_with, "experiment": str(run_config.get("experiment_name") or ""),
+        "epoch": str(checkpoint.get("epoch", "")), "global_step": str(checkpoint.get("global_step", "")),
+    }  # fmt: skip
+    if exporter != trained_with:
+        exported_from["export_git_sha"] = exporter
+    return exported_from
+
+
 def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -> Path:
     """Export and verify one checkpoint; returns the ONNX path."""
     checkpoint = read_checkpoint(ckpt_path)
@@ -40,10 +59,7 @@ def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -
     run_config = module.vloc_config or {}
     experiment = str(run_config.get("experiment_name") or "")
     target = Path(out) if out else default_onnx_path(ckpt_path, experiment)
-    exported_from = {
-        "checkpoint": str(ckpt_path), "config_hash": provenance.config_hash(run_config), "git_sha": provenance.git_sha(),
-        "experiment": experiment, "epoch": str(checkpoint.get("epoch", "")), "global_step": str(checkpoint.get("global_step", "")),
-    }  # fmt: skip
+    exported_from = provenance_of(ckpt_path, checkpoint, run_config)
     image_size = parse_image_size(settings.get("imgsz"), max_stride(module))
     result = export_onnx(module, target, opset=int(settings.opset), exported_from=exported_from, image_size=image_size)
     max_abs_diff, scaled_diff = onnx_difference(module, result.path, batches=int(settings.verify_batches), batch_size=int(settings.verify_batch_size))
@@ -59,7 +75,7 @@ def export_checkpoint(ckpt_path: Path, out: Path | None, settings: DictConfig) -
 
 @hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="export")
 def hydra_main(cfg: DictConfig) -> None:
-    with errors.user_errors("vloc-export"):
+    with spine.discard_run_dir_on_failure(), errors.user_errors("vloc-export"), spine.output_to_log_file():
         out = Path(cfg.export.out) if cfg.export.out else None
         export_checkpoint(Path(cfg.ckpt_path), out, cfg.export)
 

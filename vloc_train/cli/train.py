@@ -18,6 +18,7 @@ from typing import Any
 
 import hydra
 import lightning as L
+from lightning.pytorch.utilities import rank_zero_only
 from omegaconf import DictConfig, OmegaConf
 
 from vloc_train.lit.base import check_checkpoint_task, read_checkpoint
@@ -34,12 +35,17 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     L.seed_everything(cfg.seed, workers=True)
     if cfg.get("ckpt_path"):
         check_checkpoint_task(read_checkpoint(cfg.ckpt_path), cfg.task.name, cfg.ckpt_path)
+    output_dir = Path(cfg.paths.output_dir)
+    # One hash of the resolved config for the whole run: metrics.json, the checkpoints and the ONNX file carry it.
+    run = provenance.run_provenance(cfg)
+    if rank_zero_only.rank == 0:
+        provenance.write_resolved_config(spine.hydra_output_subdir(output_dir) / provenance.RESOLVED_CONFIG, run)
+    log.info("config_hash %s, git_sha %s", run.config_hash, run.git_sha)
     datamodule = spine.build_datamodule(cfg)
     module = spine.build_module(cfg)
-    module.vloc_config = spine.run_config(cfg)
-    trainer: L.Trainer = hydra.utils.instantiate(
-        cfg.trainer, callbacks=spine.instantiate_group(cfg.get("callbacks")), logger=spine.instantiate_group(cfg.get("logger")) or False
-    )
+    module.vloc_config = spine.run_config(cfg, run)
+    callbacks = [*spine.instantiate_group(cfg.get("callbacks")), spine.KeepRunConfig(module.vloc_config)]
+    trainer: L.Trainer = hydra.utils.instantiate(cfg.trainer, callbacks=callbacks, logger=spine.instantiate_group(cfg.get("logger")) or False)
     if cfg.get("train", True):
         log.info("fitting %s on %s", cfg.model._target_, cfg.data._target_)
         trainer.fit(module, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
@@ -48,14 +54,12 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         # Validate the best checkpoint again so val metrics (and any threshold chosen on val) belong to it.
         trainer.validate(module, datamodule=datamodule, ckpt_path=best or None)
         trainer.test(module, datamodule=datamodule, ckpt_path=best or None)
-    output_dir = Path(cfg.paths.output_dir)
     metrics: dict[str, Any] = {}
     if trainer.is_global_zero:
         metrics = results.flat_stage_metrics(module)
         metrics.update(results.network_cost(module))
-        config_dict = OmegaConf.to_container(cfg, resolve=True)
         metrics.update(
-            seed=int(cfg.seed), git_sha=provenance.git_sha(), config_hash=provenance.config_hash(config_dict),  # type: ignore[arg-type]
+            seed=int(cfg.seed), git_sha=run.git_sha, config_hash=run.config_hash, config_hash_without_seed=run.config_hash_without_seed,
             task=cfg.task.name, experiment=cfg.experiment_name, monitor=cfg.task.monitor, best_checkpoint=best,
             epochs=trainer.current_epoch, global_step=trainer.global_step, duration_s=round(time.perf_counter() - started, 1),
             tags=list(cfg.get("tags") or []),
@@ -64,12 +68,16 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
         results.log_figures_to_tensorboard(trainer, figures)
         results.write_metrics_json(output_dir / "metrics.json", metrics)
         log.info("metrics %s -> %s", {k: v for k, v in metrics.items() if "/" in k}, output_dir / "metrics.json")
-        if cfg.get("export_onnx") and best:
-            from vloc_train.cli.export import export_checkpoint
+        # The export and the after-run hook report by printing: their lines go into train.log as well.
+        with spine.output_to_log_file():
+            if cfg.get("export_onnx") and best:
+                from vloc_train.cli.export import export_checkpoint
 
-            metrics["onnx"] = str(export_checkpoint(Path(best), None, OmegaConf.create({"opset": 17, "verify_batches": 2, "verify_batch_size": 2, "tolerance": 1e-4})))
-        if cfg.get("after_run"):
-            hydra.utils.call(cfg.after_run, run_dir=str(output_dir), metrics=metrics)
+                settings = OmegaConf.create({"opset": 17, "verify_batches": 2, "verify_batch_size": 2, "tolerance": 1e-4})
+                metrics["onnx"] = str(export_checkpoint(Path(best), None, settings))
+                results.write_metrics_json(output_dir / "metrics.json", metrics)
+            if cfg.get("after_run"):
+                hydra.utils.call(cfg.after_run, run_dir=str(output_dir), metrics=metrics)
     return metrics, {"module": module, "datamodule": datamodule, "trainer": trainer}
 
 

@@ -1,11 +1,14 @@
-"""Building blocks of the Hydra entry points: objects from config, resume, module checks."""
+"""Building blocks of the Hydra entry points: objects from config, resume, module checks, run folders."""
 
 from __future__ import annotations
 
 import logging
+import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import hydra
 import lightning as L
@@ -13,6 +16,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.lit.base import VlocModule
+from vloc_train.run.provenance import RunProvenance
 
 log = logging.getLogger(__name__)
 
@@ -74,14 +78,140 @@ def build_datamodule(cfg: DictConfig) -> L.LightningDataModule:
     return hydra.utils.instantiate(cfg.data, _convert_="all")
 
 
-def run_config(cfg: DictConfig) -> dict[str, Any]:
-    """What a checkpoint needs to rebuild its run: model, data and task configs as plain containers."""
+def run_config(cfg: DictConfig, provenance: RunProvenance | None = None) -> dict[str, Any]:
+    """What a checkpoint needs to rebuild its run: model, data and task configs as plain containers.
+
+    With ``provenance`` it also carries the run's ``config_hash`` and ``git_sha``, so an export
+    of the checkpoint names the same hash as the run's metrics.json.
+    """
     # Resolve each node in place (it keeps its parent), so ${paths.*} and ${seed} interpolations resolve.
     keep = {}
     for key in ("model", "data", "task", "experiment_name", "seed"):
         value = cfg.get(key)
         keep[key] = OmegaConf.to_container(value, resolve=True) if isinstance(value, DictConfig | ListConfig) else value
+    if provenance is not None:
+        keep["config_hash"], keep["git_sha"] = provenance.config_hash, provenance.git_sha
     return keep  # type: ignore[return-value]
+
+
+class KeepRunConfig(L.Callback):
+    """Gives the module this run's ``vloc_config`` again after a resumed checkpoint restored the old run's.
+
+    A resumed run with new overrides (``trainer.max_epochs=40``) has a new config hash; the
+    checkpoints it writes must carry that hash, not the one of the run it continued.
+    """
+
+    def __init__(self, run_config: dict[str, Any]):
+        self.run_config = run_config
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if isinstance(pl_module, VlocModule):
+            pl_module.vloc_config = self.run_config
+
+
+def hydra_output_subdir(output_dir: Path) -> Path:
+    """``<run>/.hydra`` (Hydra's ``output_subdir``), where the resolved config goes beside Hydra's."""
+    from hydra.core.hydra_config import HydraConfig
+
+    subdir = HydraConfig.get().output_subdir if HydraConfig.initialized() else ".hydra"
+    return output_dir / (subdir or ".hydra")
+
+
+# What Hydra itself puts into a run folder before the command does anything.
+_HYDRA_BOOKKEEPING = (".hydra",)
+
+
+def _holds_only_hydra_bookkeeping(folder: Path) -> bool:
+    return all(entry.name in _HYDRA_BOOKKEEPING or (entry.is_file() and entry.suffix == ".log") for entry in folder.iterdir())
+
+
+@contextmanager
+def discard_run_dir_on_failure() -> Iterator[None]:
+    """A failed command leaves no run folder that holds only Hydra's .hydra/ and the job's log.
+
+    Hydra creates ``hydra.run.dir`` before the command starts; a ``vloc-export`` or
+    ``vloc-eval`` that stops on a missing checkpoint would leave an empty-looking folder per try.
+    A folder that holds anything else (metrics, plots, a model) is kept.
+    """
+    try:
+        yield
+    except BaseException:
+        from hydra.core.hydra_config import HydraConfig
+
+        if HydraConfig.initialized():
+            folder = Path(HydraConfig.get().runtime.output_dir)
+            if folder.is_dir() and _holds_only_hydra_bookkeeping(folder):
+                shutil.rmtree(folder, ignore_errors=True)
+                # Parents this run created (outputs/export/) go too while empty, up to the launch directory.
+                launch_dir = Path(HydraConfig.get().runtime.cwd).resolve()
+                for parent in folder.resolve().parents:
+                    if parent == launch_dir or launch_dir not in parent.parents or any(parent.iterdir()):
+                        break
+                    parent.rmdir()
+        raise
+
+
+class _LinesToLog:
+    """A text stream that writes through to ``stream`` and hands each complete line to ``handlers``.
+
+    A carriage-return progress line keeps only its last state (what a terminal shows).
+    """
+
+    def __init__(self, stream: TextIO, handlers: list[logging.Handler], logger_name: str):
+        self.stream, self.handlers, self.logger_name = stream, handlers, logger_name
+        self.pending = ""
+
+    def write(self, text: str) -> int:
+        written = self.stream.write(text)
+        self.pending += text
+        *lines, self.pending = self.pending.split("\n")
+        for line in lines:
+            self._log(line)
+        return written
+
+    def _log(self, line: str) -> None:
+        line = line.rsplit("\r", 1)[-1].rstrip()
+        if line:
+            record = logging.LogRecord(self.logger_name, logging.INFO, __file__, 0, line, None, None)
+            for handler in self.handlers:
+                handler.handle(record)
+
+    def close_pending(self) -> None:
+        """Log a last line that ended without a newline."""
+        self._log(self.pending)
+        self.pending = ""
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def isatty(self) -> bool:
+        return self.stream.isatty()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.stream, name)
+
+
+@contextmanager
+def output_to_log_file(logger_name: str = "vloc_train.output") -> Iterator[None]:
+    """While the body runs, what it prints (stdout and stderr) also goes into the run's log file.
+
+    For the steps after training that report by printing (the ONNX export, the quickstart's
+    ``vloc-runtime loop``): train.log then tells the whole run. The terminal sees the same as before.
+    """
+    handlers = [handler for handler in logging.getLogger().handlers if isinstance(handler, logging.FileHandler)]
+    if not handlers:
+        yield
+        return
+    stdout, stderr = sys.stdout, sys.stderr
+    sys.stdout = _LinesToLog(stdout, handlers, logger_name)  # type: ignore[assignment]
+    sys.stderr = _LinesToLog(stderr, handlers, logger_name)  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            if isinstance(stream, _LinesToLog):
+                stream.close_pending()
+        sys.stdout, sys.stderr = stdout, stderr
 
 
 def resume_overrides(argv: list[str]) -> list[str]:
