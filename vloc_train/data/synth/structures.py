@@ -458,7 +458,8 @@ def sample_surface(world: World, bounds: tuple[float, float, float, float], spac
         return ground, ground_classes
     covered = np.zeros(len(ground), bool)
     for index, chosen in _candidates(solids, ground, 0.0):
-        covered[chosen] |= signed_distances(solids, index, ground[chosen], buried=False) < -1e-9
+        # Buried: a ground point under a grounded solid lies on its bottom face, which is no surface.
+        covered[chosen] |= signed_distances(solids, index, ground[chosen], buried=True) < -1e-9
     points, labels = [ground[~covered]], [ground_classes[~covered]]
     inside = (solids.centre[:, 0] >= x0) & (solids.centre[:, 0] < x1) & (solids.centre[:, 1] >= y0) \
         & (solids.centre[:, 1] < y1)
