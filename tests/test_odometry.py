@@ -130,9 +130,10 @@ def test_a_repeated_frame_is_low_parallax_and_holds_the_pose(flight) -> None:
     assert again.status == "low_parallax"
     assert again.relative is None and again.parallax_px < 0.1
     np.testing.assert_array_equal(again.pose, truth.matrices()[0])
+    assert first.reference_frame == again.reference_frame == 0
     # the reference is kept: the next real frame measures the whole motion since frame 0
     moved = odometry.process(frames[1], 2.0)
-    assert moved.status == "ok"
+    assert moved.status == "ok" and moved.reference_frame == 2
     true_relative = np.linalg.inv(truth.matrices()[0]) @ truth.matrices()[1]
     assert np.linalg.norm(moved.relative[:3, 3] - true_relative[:3, 3]) <= 0.05
 

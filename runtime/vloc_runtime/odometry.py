@@ -52,6 +52,7 @@ from vloc_runtime.formats import CameraModel, FormatError, atomic_write_text
 
 __all__ = [
     "METHODS",
+    "RESTARTS_REFERENCE",
     "STATUSES",
     "AltimeterCSV",
     "FixedAltitude",
@@ -65,6 +66,8 @@ __all__ = [
 
 METHODS = ("homography", "essential")
 DEGENERATE = ("few_tracks", "few_inliers", "low_parallax", "pure_rotation", "no_solution")
+# statuses after which this frame becomes the reference; the others keep the earlier reference frame
+RESTARTS_REFERENCE = ("init", "ok", "few_tracks", "few_inliers", "no_solution")
 STATUSES = ("init", "ok", *DEGENERATE)
 CSV_COLUMNS = ("frame", "timestamp", "status", "tracks", "inliers", "parallax_px", "ms")
 
@@ -140,6 +143,10 @@ class OdometryStep:
     inliers: int
     parallax_px: float
     ms: float
+    # the frame the next measurement starts from after this step: this frame after "init", "ok" and the
+    # restarting statuses, an earlier one while "low_parallax" / "pure_rotation" hold it. An "ok" step's
+    # ``relative`` was measured from the previous step's reference_frame (whose pose was held since).
+    reference_frame: int = -1
 
     @property
     def integrated(self) -> bool:
@@ -542,7 +549,7 @@ class VisualOdometry:
         return OdometryStep(
             frame=self._frame, timestamp=timestamp, pose=self._pose.copy(), relative=relative, status=status,
             tracks=int(tracks), inliers=int(inliers), parallax_px=float(parallax),
-            ms=(time.perf_counter() - start) * 1000.0,
+            ms=(time.perf_counter() - start) * 1000.0, reference_frame=self._reference_frame,
         )
 
 
