@@ -25,6 +25,11 @@ Queries (``--queries`` of each kind, the same for every backend):
   standard deviation ``--noise`` x (the data set's mean per-component standard deviation).
 - ``random``: fresh vectors drawn like the data set (new uniform vectors / new flights).
 
+Backends: ``hnsw`` (hnswlib), ``faiss-hnsw`` (FAISS IndexHNSWFlat on the full vectors) and
+``faiss-pca-hnsw`` (FAISS HNSW over a ``--reduce-dim`` PCA projection fitted on the first
+50000 rows, the best ``--candidates`` re-ranked exactly on the full vectors), as
+``vloc_runtime.vector_index`` implements them.
+
 Recall@1 is the share of queries whose returned nearest row is exact search's nearest row
 (ties counted as hits when the distances agree to 1e-6). Latency is one query per call through
 ``VectorIndex.search`` (Python call overhead included): mean, p50, p95 over ``--latency-queries``
@@ -49,7 +54,7 @@ import numpy as np
 from vloc_runtime.formats import atomic_write_text
 from vloc_runtime.vector_index import HNSW_EF_CONSTRUCTION, HNSW_M, ExactIndex, make_index
 
-APPROXIMATE = ("hnsw", "faiss-hnsw")
+APPROXIMATE = ("hnsw", "faiss-hnsw", "faiss-pca-hnsw")
 
 
 def rss_bytes() -> int:
@@ -179,10 +184,13 @@ def bench_size(args, dataset: str, count: int, results: list, out_path: Path | N
         def fresh(n, seed):
             return surrogate.sample(n, seed + 7919)
 
-    exact = ExactIndex(args.dim, args.distance, capacity=count)
     rss_before = rss_bytes()
     start = time.perf_counter()
-    exact.add(data)
+    if args.distance == "euclidean":
+        exact = ExactIndex.adopt(data)  # the generated array itself: no second 4 GB copy at 1M
+    else:
+        exact = ExactIndex(args.dim, args.distance, capacity=count)
+        exact.add(data)
     exact_build = time.perf_counter() - start
     query_sets = {}
     for kind in args.query_kinds:
@@ -214,7 +222,12 @@ def bench_size(args, dataset: str, count: int, results: list, out_path: Path | N
         for m in args.M:
             gc.collect()
             rss_before = rss_bytes()
-            index = make_index(backend, args.dim, args.distance, M=m, ef_construction=args.ef_construction, threads=args.build_threads)
+            extra = {}
+            if backend == "faiss-pca-hnsw":  # re-ranks on the exact index's rows (a keyframe map's store)
+                extra = {"reduce_dim": args.reduce_dim, "candidates": args.candidates, "store": exact}
+            index = make_index(
+                backend, args.dim, args.distance, M=m, ef_construction=args.ef_construction, threads=args.build_threads, **extra
+            )
             if hasattr(index, "reserve"):
                 index.reserve(count)
             log(f"{dataset} {count}: building {backend} M={m} ef_construction={args.ef_construction}")
@@ -236,7 +249,10 @@ def bench_size(args, dataset: str, count: int, results: list, out_path: Path | N
                         "dataset": dataset,
                         "keyframes": count,
                         "backend": backend,
-                        "parameters": {"M": m, "ef_construction": args.ef_construction, "ef_search": ef, "build_threads": args.build_threads},
+                        "parameters": {
+                            **{key: value for key, value in index.parameters().items() if key != "threads"},
+                            "build_threads": args.build_threads,
+                        },
                         "build_s": build,
                         "rss_delta_bytes": rss_delta,
                         "index_bytes": index.memory_bytes(),
@@ -273,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--ef-construction", type=int, default=HNSW_EF_CONSTRUCTION)
     parser.add_argument("--ef-search", type=int, nargs="+", default=[16, 32, 64, 128])
     parser.add_argument("--build-threads", type=int, default=1)
+    parser.add_argument("--reduce-dim", type=int, default=128, help="faiss-pca-hnsw: PCA dimensions of the graph")
+    parser.add_argument("--candidates", type=int, default=32, help="faiss-pca-hnsw: rows re-ranked on full vectors")
     parser.add_argument("--queries", type=int, default=1000, help="queries of each kind for recall (default 1000)")
     parser.add_argument("--latency-queries", type=int, default=500)
     parser.add_argument("--exact-latency-queries", type=int, default=50)

@@ -233,3 +233,22 @@ def test_load_refuses_a_missing_or_foreign_index_file(index: str, tmp_path: Path
     with pytest.raises(FormatError, match=rf"{name}: missing"):
         KeyframeMap.load(directory)
     assert len(KeyframeMap.load(directory, index="exact")) == 20  # the embeddings alone still serve exact search
+
+
+def test_pca_graph_map_switches_saves_and_reloads(tmp_path: Path) -> None:
+    pytest.importorskip("faiss")
+    keyframe_map = filled_map(150, 32, "auto", data="structured", approximate_above=100, index_parameters={"reduce_dim": 8})
+    assert keyframe_map.index_kind == "faiss-pca-hnsw"
+    exact = filled_map(150, 32, "exact", data="structured")
+    queries = exact.embeddings[::10] + 0.01
+    for query in queries:
+        assert keyframe_map.search(query, k=1) == exact.search(query, k=1)
+    keyframe_map.save(tmp_path / "map")
+    loaded = KeyframeMap.load(tmp_path / "map")
+    assert loaded.index_kind == "faiss-pca-hnsw" and loaded.index_parameters["reduce_dim"] == 8
+    for query in queries:
+        assert loaded.search(query, k=2) == keyframe_map.search(query, k=2)
+    with pytest.raises(InputError, match="needs index 'auto' or 'faiss'"):
+        KeyframeMap(32, index="hnsw", index_parameters={"reduce_dim": 8})
+    with pytest.raises(InputError, match="approximate_above >= 15"):
+        KeyframeMap(32, approximate_above=10, index_parameters={"reduce_dim": 8})

@@ -117,3 +117,32 @@ def test_preferred_approximate_kind_falls_back_to_the_other_library(monkeypatch:
     other = "hnswlib" if both == "faiss-hnsw" else "faiss"
     monkeypatch.setitem(sys.modules, "faiss" if both == "faiss-hnsw" else "hnswlib", None)
     assert preferred_approximate_kind() == ("hnsw" if other == "hnswlib" else "faiss-hnsw")
+
+
+@pytest.mark.parametrize("distance", DISTANCES)
+def test_pca_graph_reranks_exactly_on_low_rank_embeddings(distance: str) -> None:
+    pytest.importorskip("faiss")
+    rows = structured_embeddings(400, 32, 7)  # rank-4 latent: 8 PCA dimensions keep the neighbours
+    rng = np.random.default_rng(8)
+    queries = rows[rng.choice(400, 30, replace=False)] + rng.normal(0, 0.01, (30, 32)).astype(np.float32)
+    exact = ExactIndex(32, distance)
+    exact.add(rows)
+    shared = make_index("faiss-pca-hnsw", 32, distance, reduce_dim=8, candidates=16, store=exact)
+    shared.add(rows)  # the store already holds the rows: only the graph is filled
+    own = make_index("faiss-pca-hnsw", 32, distance, reduce_dim=8, candidates=16)
+    own.add(rows)
+    expected_distances, expected = exact.search(queries, 3)
+    for index in (shared, own):
+        distances, found = index.search(queries, 3)
+        assert np.array_equal(found[:, 0], expected[:, 0])
+        assert np.array_equal(distances[:, 0], expected_distances[:, 0])  # the same float64 re-rank
+    assert len(exact) == 400 and len(own.store) == 400
+
+
+def test_pca_graph_needs_a_first_batch_to_fit() -> None:
+    pytest.importorskip("faiss")
+    index = make_index("faiss-pca-hnsw", 32, reduce_dim=8)
+    with pytest.raises(InputError, match="at least 16 needed"):
+        index.add(random_embeddings(10, 32, 0))
+    with pytest.raises(InputError, match="reduce_dim"):
+        make_index("faiss-pca-hnsw", 32, reduce_dim=64)

@@ -43,6 +43,7 @@ from vloc_runtime.vector_index import (
     APPROXIMATE_KINDS,
     DISTANCES,
     ExactIndex,
+    FaissPcaHnswIndex,
     VectorIndex,
     exact_distances,
     load_index,
@@ -61,6 +62,8 @@ KEYFRAME_COLUMNS = ("image_id", "timestamp", "tx", "ty", "tz", "qx", "qy", "qz",
 # auto exact up to approximate_above keyframes, then the preferred installed library.
 INDEX_CHOICES = ("auto", "exact", "faiss", "hnsw")
 _LIBRARY_KIND = {"hnsw": "hnsw", "faiss": "faiss-hnsw"}
+_INDEX_FILES = {"hnsw": "index.hnsw", "faiss-hnsw": "index.faiss", "faiss-pca-hnsw": "index.faiss"}
+_PARAMETER_NAMES = ("M", "ef_construction", "ef_search", "threads", "reduce_dim", "candidates")
 
 
 @dataclass(frozen=True)
@@ -120,9 +123,19 @@ class KeyframeMap:
         self._store = ExactIndex(self.embedding_dim, distance)
         self._raw = None if distance == "euclidean" else ExactIndex(self.embedding_dim, "euclidean")
         self._approximate: VectorIndex | None = None
-        if index in _LIBRARY_KIND:
-            self._approximate = make_index(_LIBRARY_KIND[index], self.embedding_dim, distance, **self.index_parameters)
         self._auto_kind = preferred_approximate_kind() if index == "auto" else None
+        if "reduce_dim" in self.index_parameters:
+            # The PCA graph learns its projection from the keyframes stored when it is built, so it
+            # is built (FAISS only) once the map outgrows approximate_above, as auto does.
+            if index not in ("auto", "faiss"):
+                raise InputError(f"index_parameters reduce_dim needs index 'auto' or 'faiss' (FAISS PCA graph), not {index!r}")
+            reduce_dim = int(self.index_parameters["reduce_dim"])
+            if self.approximate_above + 1 < 2 * reduce_dim:
+                raise InputError(f"reduce_dim {reduce_dim} needs approximate_above >= {2 * reduce_dim - 1} keyframes to fit its PCA")
+            make_index("faiss-pca-hnsw", self.embedding_dim, distance, store=self._store, **self.index_parameters)  # checks now
+            self._auto_kind = "faiss-pca-hnsw"
+        elif index in _LIBRARY_KIND:
+            self._approximate = make_index(_LIBRARY_KIND[index], self.embedding_dim, distance, **self.index_parameters)
 
     # ------------------------------------------------------------------ contents
     def __len__(self) -> int:
@@ -234,7 +247,8 @@ class KeyframeMap:
                 self._approximate._add_prepared(prepared)
         elif self._auto_kind is not None and len(self) > self.approximate_above:
             # The map just outgrew exact search: build the graph over everything stored so far.
-            self._approximate = make_index(self._auto_kind, self.embedding_dim, self.distance, **self.index_parameters)
+            extra = {"store": self._store} if self._auto_kind == "faiss-pca-hnsw" else {}
+            self._approximate = make_index(self._auto_kind, self.embedding_dim, self.distance, **self.index_parameters, **extra)
             if hasattr(self._approximate, "reserve"):
                 self._approximate.reserve(max(len(self), 1024))
             self._approximate._add_prepared(np.ascontiguousarray(self._store.vectors))
@@ -340,7 +354,7 @@ class KeyframeMap:
             raise FormatError(directory / EMBEDDINGS_FILE, f"{len(embeddings)} embedding rows, but {KEYFRAMES_FILE} has {count} keyframes")
         saved = description["index"]
         choice = saved["requested"] if index is None else index
-        parameters = {key: value for key, value in saved.get("parameters", {}).items() if key in ("M", "ef_construction", "ef_search", "threads")}
+        parameters = {key: value for key, value in saved.get("parameters", {}).items() if key in _PARAMETER_NAMES}
         # Build without the approximate index first; attach the saved one when it is kept.
         keep_saved = index is None and saved["kind"] in APPROXIMATE_KINDS
         keyframe_map = cls(
@@ -349,9 +363,9 @@ class KeyframeMap:
             "exact" if keep_saved else choice,
             saved["approximate_above"],
             description["metadata"],
-            parameters,
+            None if keep_saved else parameters,
         )
-        keyframe_map.index_choice = choice
+        keyframe_map.index_choice, keyframe_map.index_parameters = choice, parameters
         try:
             keyframe_map.reserve(count)
             keyframe_map.add_many(ids, stamps, poses, embeddings, names)
@@ -442,14 +456,17 @@ def _read_embeddings(path: Path, dim: int) -> np.ndarray:
 
 def _read_index(directory: Path, saved: dict, keyframe_map: KeyframeMap) -> VectorIndex:
     name = saved.get("file")
-    expected = {"hnsw": "index.hnsw", "faiss-hnsw": "index.faiss"}[saved["kind"]]
+    expected = _INDEX_FILES[saved["kind"]]
     if name != expected:
         raise FormatError(directory / MAP_FILE, f"field index.file: expected {expected!r} for a {saved['kind']} index, got {name!r}")
     path = directory / name
     if not path.is_file():
         raise FormatError(path, f"missing: {MAP_FILE} says the map has a {saved['kind']} index")
     try:
-        index = load_index(saved["kind"], path, keyframe_map.embedding_dim, keyframe_map.distance, **saved.get("parameters", {}))
+        parameters = {key: value for key, value in saved.get("parameters", {}).items() if key in _PARAMETER_NAMES}
+        if saved["kind"] == "faiss-pca-hnsw":
+            parameters["store"] = keyframe_map._store
+        index = load_index(saved["kind"], path, keyframe_map.embedding_dim, keyframe_map.distance, **parameters)
     except (RuntimeError, ValueError, TypeError) as error:  # the libraries' own complaints about a bad file
         raise FormatError(path, f"not a readable {saved['kind']} index ({error})") from None
     if len(index) != len(keyframe_map):
@@ -462,6 +479,9 @@ def _read_index(directory: Path, saved: dict, keyframe_map: KeyframeMap) -> Vect
 def _index_holds_embeddings(index: VectorIndex, stored: np.ndarray) -> bool:
     """The first and last stored vectors must be the index's rows 0 and n-1 (cheap consistency check)."""
     rows = [0, len(stored) - 1]
+    if isinstance(index, FaissPcaHnswIndex):
+        reduced, projected = index.reduced_rows(rows)
+        return reduced.shape == projected.shape and np.allclose(reduced, projected, atol=1e-4)
     if index.kind == "hnsw":
         vectors = np.asarray(index._index.get_items(rows), dtype=np.float32)
     else:

@@ -21,6 +21,11 @@ Backends (``make_index(kind, ...)``):
 - ``faiss-hnsw``: FAISS ``IndexHNSWFlat`` (approximate graph search).
 - ``hnsw``: hnswlib (approximate graph search; space ``l2`` or ``ip``), grown with
   ``resize_index`` (capacity doubling) and ``add_items``.
+- ``faiss-pca-hnsw``: the FAISS graph over a PCA projection to ``reduce_dim`` dimensions
+  (``IndexPreTransform(PCAMatrix, IndexHNSWFlat)``, PCA fitted on the first batch added), whose
+  best ``candidates`` rows are re-ranked exactly on the full vectors of an :class:`ExactIndex`
+  (its own, or the caller's ``store``). Sigmoid embeddings of a Linear(512, 1000) head have far
+  fewer than 1000 effective dimensions, so the graph works in ~10x fewer.
 
 The optional packages (``pip install vloc-runtime[index]``) are imported only when a backend
 needing them is made; a missing one raises :class:`MissingDependencyError` naming the extra.
@@ -40,14 +45,16 @@ import numpy as np
 from vloc_runtime.errors import InputError, MissingDependencyError
 
 DISTANCES = ("euclidean", "l2_euclidean", "cosine")
-INDEX_KINDS = ("exact", "faiss-flat", "faiss-hnsw", "hnsw")
-APPROXIMATE_KINDS = ("hnsw", "faiss-hnsw")
+INDEX_KINDS = ("exact", "faiss-flat", "faiss-hnsw", "faiss-pca-hnsw", "hnsw")
+APPROXIMATE_KINDS = ("hnsw", "faiss-hnsw", "faiss-pca-hnsw")
 INDEX_EXTRA = "pip install vloc-runtime[index]"
 
 # HNSW defaults: chosen with scripts/bench_index.py (docs/keyframe_map.md has the table).
 HNSW_M = 16
 HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 64
+
+PCA_CANDIDATES = 32  # rows of the reduced-space search re-ranked on the full vectors
 
 # The exact backend re-ranks this many candidates beyond k with float64 differences.
 _RERANK_MARGIN = 16
@@ -173,6 +180,19 @@ class ExactIndex(VectorIndex):
 
     def __len__(self) -> int:
         return self._count
+
+    @classmethod
+    def adopt(cls, vectors: np.ndarray, distance: str = "euclidean") -> ExactIndex:
+        """An index over an existing (n, dim) float32 C-contiguous array of prepared rows, without copying it."""
+        array = np.asarray(vectors)
+        if array.dtype != np.float32 or array.ndim != 2 or not array.flags.c_contiguous:
+            raise InputError("adopt needs a C-contiguous float32 (n, dim) array")
+        if distance != "euclidean" and not np.allclose(np.linalg.norm(array[:100], axis=1), 1.0, atol=1e-4):
+            raise InputError(f"adopt with distance {distance!r} needs unit rows (prepare_vectors)")
+        index = cls(array.shape[1], distance, capacity=1)
+        index._data, index._count = array, len(array)
+        index._squared_norms = np.einsum("ij,ij->i", array, array)
+        return index
 
     @property
     def vectors(self) -> np.ndarray:
@@ -321,6 +341,107 @@ class FaissHnswIndex(FaissFlatIndex):
         return int(self._index.ntotal) * (self.dim * 4 + 2 * self.M * 4 + self.M * 4 // 2)
 
 
+class FaissPcaHnswIndex(FaissHnswIndex):
+    """FAISS HNSW over a PCA projection, re-ranked exactly on the full vectors (see the module docstring).
+
+    ``store``: an :class:`ExactIndex` the caller fills with the same prepared rows first (a
+    keyframe map's own store; no second copy). Without one the index keeps its own copy.
+    """
+
+    kind = "faiss-pca-hnsw"
+
+    def __init__(
+        self,
+        dim: int,
+        distance: str = "euclidean",
+        reduce_dim: int = 128,
+        candidates: int = PCA_CANDIDATES,
+        M: int = HNSW_M,  # noqa: N803 (the HNSW paper's name)
+        ef_construction: int = HNSW_EF_CONSTRUCTION,
+        ef_search: int = HNSW_EF_SEARCH,
+        threads: int = 1,
+        store: ExactIndex | None = None,
+    ):
+        self.reduce_dim, self.candidates = int(reduce_dim), int(candidates)
+        if not 1 <= self.reduce_dim <= int(dim) or self.candidates < 1:
+            raise InputError(f"reduce_dim must be in [1, {dim}] and candidates positive, got {reduce_dim} and {candidates}")
+        self._own_store = store is None
+        self.store = ExactIndex(dim, distance) if store is None else store
+        super().__init__(dim, distance, M, ef_construction, ef_search, threads)
+
+    def _new_index(self):
+        projection = self._faiss.PCAMatrix(self.dim, self.reduce_dim)
+        graph = self._faiss.IndexHNSWFlat(self.reduce_dim, self.M, self._faiss.METRIC_L2)
+        graph.hnsw.efConstruction = self.ef_construction
+        graph.hnsw.efSearch = self.ef_search
+        index = self._faiss.IndexPreTransform(projection, graph)
+        # The Python proxies own the two parts (faiss's wrapper also keeps them referenced from the
+        # pre-transform); own_fields stays False so C++ never frees them a second time.
+        self._parts = (projection, graph)
+        return index
+
+    def _hnsw(self):
+        return self._faiss.downcast_index(self._index.index).hnsw
+
+    def set_ef_search(self, ef_search: int) -> None:
+        self.ef_search = int(ef_search)
+        self._hnsw().efSearch = self.ef_search
+
+    def _add_prepared(self, vectors: np.ndarray) -> None:
+        self._threads()
+        if not self._index.is_trained:
+            if len(vectors) < 2 * self.reduce_dim:
+                raise InputError(
+                    f"the PCA index learns its projection from its first batch: {len(vectors)} vectors given, "
+                    f"at least {2 * self.reduce_dim} needed for reduce_dim {self.reduce_dim}"
+                )
+            sample = vectors if len(vectors) <= 100000 else vectors[np.linspace(0, len(vectors) - 1, 100000).astype(int)]
+            self._index.train(np.ascontiguousarray(sample))
+        if self._own_store:
+            self.store._add_prepared(vectors)
+        self._index.add(vectors)
+
+    def _search_prepared(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        self._threads()
+        wanted = min(max(k, self.candidates), len(self))
+        self._hnsw().efSearch = max(self.ef_search, wanted)
+        _, shortlist = self._index.search(queries, wanted)
+        stored = self.store.vectors
+        distances = np.full((len(queries), k), np.inf)
+        indices = np.full((len(queries), k), -1, dtype=np.int64)
+        for row, query in enumerate(queries):
+            rows = shortlist[row][shortlist[row] >= 0]
+            exact = exact_distances(query, stored[rows], self.distance)
+            order = np.lexsort((rows, exact))[:k]
+            distances[row, : len(order)], indices[row, : len(order)] = exact[order], rows[order]
+        return distances, indices
+
+    def parameters(self) -> dict[str, Any]:
+        return {**super().parameters(), "reduce_dim": self.reduce_dim, "candidates": self.candidates}
+
+    @classmethod
+    def load(
+        cls, path: str | os.PathLike, dim: int, distance: str, store: ExactIndex | None = None, **parameters: Any
+    ) -> FaissPcaHnswIndex:
+        settings = _hnsw_parameters(parameters)
+        index = cls(dim, distance, int(parameters.get("reduce_dim", 128)), int(parameters.get("candidates", PCA_CANDIDATES)), store=store, **settings)
+        index._index = index._faiss.read_index(str(path))  # owns its parts (read_index sets own_fields)
+        index._parts = ()
+        index._hnsw().efSearch = index.ef_search
+        return index
+
+    def reduced_rows(self, rows: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """(the graph's stored reduced vectors, the projection of the store's full rows) for a consistency check."""
+        projection = self._faiss.downcast_VectorTransform(self._index.chain.at(0))
+        graph = self._faiss.downcast_index(self._index.index)
+        stored = np.stack([graph.reconstruct(int(row)) for row in rows])
+        return stored, projection.apply(np.ascontiguousarray(self.store.vectors[rows]))
+
+    def memory_bytes(self) -> int:
+        graph = int(self._index.ntotal) * (self.reduce_dim * 4 + 2 * self.M * 4 + self.M * 4 // 2)
+        return graph + (self.store.memory_bytes() if self._own_store else 0)
+
+
 class HnswlibIndex(VectorIndex):
     """hnswlib graph index (approximate): space ``l2`` (squared, answered as its square root) or ``ip`` (cosine)."""
 
@@ -418,6 +539,7 @@ _BACKENDS: dict[str, type[VectorIndex]] = {
     "exact": ExactIndex,
     "faiss-flat": FaissFlatIndex,
     "faiss-hnsw": FaissHnswIndex,
+    "faiss-pca-hnsw": FaissPcaHnswIndex,
     "hnsw": HnswlibIndex,
 }
 
@@ -442,9 +564,10 @@ def load_index(kind: str, path: str | os.PathLike, dim: int, distance: str, **pa
 
 
 def preferred_approximate_kind() -> str | None:
-    """The approximate backend ``auto`` picks: hnswlib first (faster single queries, incremental), then FAISS."""
-    if installed("hnswlib"):
-        return "hnsw"
+    """The approximate backend ``auto`` picks: FAISS first (faster builds and queries at the same recall in
+    scripts/bench_index.py, docs/keyframe_map.md), then hnswlib."""
     if installed("faiss"):
         return "faiss-hnsw"
+    if installed("hnswlib"):
+        return "hnsw"
     return None
