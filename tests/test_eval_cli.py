@@ -120,3 +120,98 @@ def test_test_only_uses_the_checkpoint_threshold(tmp_path: Path, pairs_dir: Path
     assert code == 0, out[-3000:] + err[-3000:]
     metrics = json.loads((tmp_path / "eval" / "metrics.json").read_text())
     assert metrics["test/threshold"] == pytest.approx(SENTINEL_THRESHOLD)
+
+
+# ---------------------------------------------------------------- what the docs and configs say
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_data() -> Path:
+    import os
+
+    root = os.environ.get("VLOC_SHARED_DATA")
+    return Path(root) if root else REPO.parent / "shared" / "data"
+
+
+NORDLAND = shared_data() / "nordland_tiny_64x32"
+needs_nordland = pytest.mark.skipif(not (NORDLAND / "summer").is_dir(), reason="shared Nordland set absent")
+
+
+def cited_commands(path: Path) -> list[list[str]]:
+    """The shell commands a config file's comments cite (``#   vloc-... `` / ``#   python scripts/...``)."""
+    import shlex
+
+    commands = []
+    for line in path.read_text().splitlines():
+        text = line.lstrip("#").strip()
+        if line.startswith("#") and text.startswith(("vloc-", "python scripts/")):
+            commands.append(shlex.split(text))
+    return commands
+
+
+@pytest.fixture(scope="module")
+def nordland_pairs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The Nordland pairs made by the very command configs/data/pairs_nordland.yaml cites."""
+    from vloc_train.cli import data as data_cli
+
+    (command,) = cited_commands(REPO / "configs" / "data" / "pairs_nordland.yaml")
+    assert command[:3] == ["vloc-data", "convert", "nordland"], f"pairs_nordland.yaml cites {' '.join(command)}"
+    out = tmp_path_factory.mktemp("nordland") / "nordland_pairs"
+    arguments = [str(NORDLAND) if arg.endswith("nordland_tiny_64x32") else str(out) if arg == "datasets/nordland_pairs" else arg
+                 for arg in command[1:]]  # fmt: skip
+    assert str(out) in arguments and str(NORDLAND) in arguments
+    assert data_cli.main(arguments) == 0
+    return out
+
+
+@needs_nordland
+def test_the_nordland_config_cites_a_command_that_makes_its_layout(nordland_pairs: Path) -> None:
+    for name in ("train.csv", "val.csv", "test.csv"):
+        assert (nordland_pairs / name).is_file(), name
+
+
+@needs_nordland
+def test_the_documented_raw_pixel_nordland_figure_is_on_the_pairs_it_names(nordland_pairs: Path) -> None:
+    """docs/siamese.md's raw-pixel floor is computed on the test pairs the network was scored on."""
+    import re
+
+    import cv2
+    import numpy as np
+
+    from vloc_train.data.formats.pairs import read_pairs_csv
+    from vloc_train.eval.baselines import RawPixels, pair_distances
+    from vloc_train.metrics.pairs import auc_roc
+
+    text = (REPO / "docs" / "siamese.md").read_text()
+    match = re.search(r"32x16 grey raw-pixel thumbnails gets test ROC AUC \*\*([0-9.]+)\*\* on the\s+same (\d+) test pairs", text)
+    assert match, "docs/siamese.md: the raw-pixel Nordland sentence does not say on how many test pairs it was measured"
+    figure, count = float(match.group(1)), int(match.group(2))
+    # The network's figure: siamese_nordland_cpu caps every split at data.max_pairs pairs.
+    from omegaconf import OmegaConf
+
+    assert count == OmegaConf.load(REPO / "configs" / "experiment" / "siamese_nordland_cpu.yaml").data.max_pairs
+    records = read_pairs_csv(nordland_pairs / "test.csv")[:count]
+    baseline = RawPixels((16, 32))
+    descriptions = {p: baseline.describe(cv2.imread(str(p))) for r in records for p in (r.image_a, r.image_b)}
+    distances = pair_distances(baseline, descriptions, [(r.image_a, r.image_b) for r in records])
+    assert auc_roc(np.array([r.label for r in records]), distances) == pytest.approx(figure, abs=6e-4)
+
+
+def test_the_documented_loop_demo_is_the_one_the_quickstart_runs() -> None:
+    """docs/siamese.md names the quickstart's trajectory and its real frame counts."""
+    from omegaconf import OmegaConf
+
+    from vloc_train.data.synth.presets import flight
+    from vloc_train.data.synth.trajectories import scene
+
+    demo = OmegaConf.load(REPO / "configs" / "experiment" / "quickstart.yaml").after_run
+    # loop_demo's defaults: the localization pass queried against the learning pass.
+    assert demo.get("flight_pass", "localization") == "localization" and demo.get("database_pass", "learning") == "learning"
+    extent = flight.preset_world(int(demo.seed)).extent_m
+    fx, fy = flight.ANCHORS[demo.trajectory]
+    counts = {name: len(scene(demo.trajectory, (fx * extent, fy * extent), spacing, start_m=0.0 if name == "learning" else spacing / 2).distances_m)
+              for name, (spacing, _, _) in flight.PASSES.items()}  # fmt: skip
+    text = " ".join((REPO / "docs" / "siamese.md").read_text().split())
+    assert f"trajectory `{demo.trajectory}`" in text
+    assert f"its {counts['localization']} localization frames against the {counts['learning']} learning frames" in text, counts

@@ -262,3 +262,35 @@ def test_top_k_must_be_positive(exported, tmp_path: Path) -> None:
     images = _write_sequence(tmp_path / "images", _textures(2, 7))
     result = run_runtime("loop", "--model", str(path), "--images", str(images), "--top-k", "0", "--threshold", "1")
     assert result.returncode == 2 and "--top-k" in result.stderr
+
+
+def _loop_examples(path: Path) -> list[list[str]]:
+    """Every ``vloc-runtime loop`` command in a Markdown file's code, continuation lines joined."""
+    import shlex
+
+    text = path.read_text().replace("\\\n", " ")
+    commands = []
+    for line in text.splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line.startswith("vloc-runtime loop "):
+            commands.append(shlex.split(line))
+    return commands
+
+
+@pytest.mark.parametrize("document", ["README.md", "docs/siamese.md"])
+def test_documented_flight_examples_use_the_rendered_layout(document: str) -> None:
+    """A flight example names the folders the flight preset writes, and matches one pass against the other."""
+    from vloc_train.data.synth.presets.flight import PASSES
+    from vloc_train.data.synth.trajectories import SCENE_LENGTHS_M
+
+    repo = Path(__file__).resolve().parents[1]
+    examples = [command for command in _loop_examples(repo / document) if "flight" in " ".join(command)]
+    assert examples, f"{document} has no vloc-runtime loop example over a flight"
+    for command in examples:
+        options = dict(zip(command[2::2], command[3::2]))
+        assert "--database" in options, f"{document}: {' '.join(command)} matches a flight pass against itself"
+        folders = [Path(options["--images"]), Path(options["--database"])]
+        for folder in folders:
+            assert folder.parts[:2] == ("datasets", "flight_small") and folder.name == "images", f"{document}: {folder}"
+            assert folder.parts[2] in SCENE_LENGTHS_M and folder.parts[3] in PASSES, f"{document}: {folder}"
+        assert folders[0].parts[2] == folders[1].parts[2] and {folders[0].parts[3], folders[1].parts[3]} == set(PASSES)

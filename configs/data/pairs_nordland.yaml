@@ -1,6 +1,7 @@
 # Nordland summer/winter pairs (real data, ../shared/data/nordland_tiny_64x32), converted with
-#   python scripts/eval_nordland.py make-pairs --out datasets/nordland_pairs
-# Places are split by track position: train.csv/val.csv from the first part, test.csv from the rest.
+#   vloc-data convert nordland ../shared/data/nordland_tiny_64x32 --out datasets/nordland_pairs --split 0.7,0.1,0.2 --sequential
+# Places are split by track position (--sequential): train.csv the first 70 %, val.csv the next 10 %,
+# test.csv the last 20 %.
 defaults:
   - pairs
   - _self_
