@@ -121,3 +121,73 @@ def test_vloc_metrics_pairs_cli_bad_row(tmp_path) -> None:
     assert "Traceback" not in result.stderr
     missing = subprocess.run([sys.executable, "-m", "vloc_train.cli.metrics", "pairs", "--scores", str(tmp_path / "nope.csv")], capture_output=True, text=True)
     assert missing.returncode == 2 and "not found" in missing.stderr
+
+
+# ---------------------------------------------------------------- retrieval (vloc_train.metrics.retrieval)
+
+
+def _brute_force_retrieval(distances: np.ndarray, positives: list[set[int]], ks=(1, 5, 10)) -> dict[str, float]:
+    """Query by query and threshold by threshold, no vectorisation: the reference implementation."""
+    answerable = [q for q, matches in enumerate(positives) if matches]
+    result = {}
+    for k in ks:
+        hits = 0
+        for q in answerable:
+            ranked = sorted(range(distances.shape[1]), key=lambda r: (distances[q, r], r))
+            hits += any(r in positives[q] for r in ranked[:k])
+        result[f"recall_at_{k}"] = hits / len(answerable)
+    best = [min(range(distances.shape[1]), key=lambda r: (distances[q, r], r)) for q in range(distances.shape[0])]
+    best_distance = [distances[q, best[q]] for q in range(distances.shape[0])]
+    points = []
+    for threshold in sorted(set(best_distance)):
+        accepted = [q for q in range(distances.shape[0]) if best_distance[q] <= threshold]
+        correct = sum(best[q] in positives[q] for q in accepted)
+        points.append((correct / len(accepted), correct / len(answerable)))
+    area, previous_recall = 0.0, 0.0
+    for precision, recall in points:
+        area += (recall - previous_recall) * precision
+        previous_recall = recall
+    result["auc_pr"] = area
+    result["recall_at_100p"] = max([recall for precision, recall in points if precision == 1.0], default=0.0)
+    return result
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_retrieval_metrics_match_a_brute_force_reference(seed: int) -> None:
+    from vloc_train.metrics.retrieval import retrieval_metrics
+
+    rng = np.random.default_rng(seed)
+    queries, references = 40, 25
+    truth = rng.integers(0, references, queries)
+    distances = np.round(rng.uniform(0.5, 2.0, (queries, references)), 1)  # rounded: ties on purpose
+    distances[np.arange(queries), truth] -= rng.uniform(0.0, 1.0, queries)
+    positives = [{int(t), int((t + 1) % references)} if q % 3 else {int(t)} for q, t in enumerate(truth)]
+    positives[5] = set()  # a query with no true match: out of Recall@K, a false acceptance in the PR curve
+    got = retrieval_metrics(distances, positives)
+    expected = _brute_force_retrieval(distances, positives)
+    for key, value in expected.items():
+        assert got[key] == pytest.approx(value, abs=1e-12), key
+    assert got["queries"] == 40 and got["answerable_queries"] == 39
+
+
+def test_retrieval_hand_made_case() -> None:
+    from vloc_train.metrics.retrieval import retrieval_metrics
+
+    distances = np.array([[0.1, 0.5, 0.9], [0.8, 0.2, 0.3], [0.4, 0.6, 0.35]])
+    positives = [[0], [2], [1]]
+    metrics = retrieval_metrics(distances, positives, ks=(1, 2, 3))
+    # Query 0 right at rank 1; query 1 right at rank 2; query 2 right at rank 3.
+    assert (metrics["recall_at_1"], metrics["recall_at_2"], metrics["recall_at_3"]) == pytest.approx((1 / 3, 2 / 3, 1.0))
+    # Best distances 0.1 (right), 0.2 (wrong), 0.35 (wrong): P/R = (1, 1/3), (1/2, 1/3), (1/3, 1/3).
+    assert metrics["auc_pr"] == pytest.approx(1 / 3) and metrics["recall_at_100p"] == pytest.approx(1 / 3)
+
+
+def test_retrieval_refuses_inconsistent_ground_truth() -> None:
+    from vloc_train.metrics.retrieval import retrieval_metrics
+
+    with pytest.raises(ValueError, match="ground-truth rows"):
+        retrieval_metrics(np.zeros((3, 2)), [[0], [1]])
+    with pytest.raises(ValueError, match="out of range"):
+        retrieval_metrics(np.zeros((2, 2)), [[0], [2]])
+    with pytest.raises(ValueError, match="no query has a true match"):
+        retrieval_metrics(np.zeros((2, 2)), [[], []])
