@@ -330,6 +330,7 @@ def test_segmentation_with_structures(tiny, tmp_path):
                 cls, cx, cy, w, h = (float(v) for v in line.split())
                 assert 0 <= cls < len(spec["box_names"]) and 0 < w <= 1 and 0 < h <= 1
     assert seen_solid > 0
+    assert vloc_data(["validate", str(out / "dataset.yaml")]) == 0
     # Asking again with the option returns the same folder; without it, the folder is refused.
     assert generate("segmentation", out, seed=0, structures=True) == out
     with pytest.raises(CommandError, match="not empty"):
