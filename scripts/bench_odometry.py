@@ -56,6 +56,7 @@ from vloc_runtime.odometry import METHODS, OdometryConfig, VisualOdometry, write
 from vloc_runtime.trajectory_metrics import json_safe, trajectory_metrics
 
 TRAJECTORIES = ("loop", "figure8", "s_shape")
+EXTRA_TRAJECTORIES = ("survey",)  # the paper-size set's 160 m lawn-mower flight
 PASSES = ("localization", "learning")
 GOAL_MS = 30.0
 DEFAULT_EUROC = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "euroc_V1_01_first30"
@@ -234,7 +235,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", type=Path, default=Path("datasets/flight_paper"), help="flight set (default: paper size)")
     parser.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
-    parser.add_argument("--trajectories", nargs="+", choices=TRAJECTORIES, default=list(TRAJECTORIES))
+    parser.add_argument("--trajectories", nargs="+", choices=TRAJECTORIES + EXTRA_TRAJECTORIES,
+                        default=list(TRAJECTORIES))
     parser.add_argument("--passes", nargs="+", choices=PASSES, default=list(PASSES))
     parser.add_argument("--threads", type=int, default=2, help="OpenCV threads (cv2.setNumThreads), default 2")
     parser.add_argument("--euroc", type=Path, default=DEFAULT_EUROC, help="EuRoC folder (ASL layout + groundtruth_tum.txt)")
@@ -256,7 +258,11 @@ def main(argv: list[str] | None = None) -> int:
         report["flights"] = bench_flights(args, lambda method: OdometryConfig(method=method))
         default = report["flights"]["methods"].get(report["default_method"])
         if default is not None and report["flights"]["image_size"] == [640, 480]:
-            report["default_meets_goal"] = default["ms"]["mean"] <= GOAL_MS
+            # wall clock includes waiting for a core on a shared machine; CPU time (all threads) is what the
+            # odometry itself spends, the wall clock it would take on two idle cores at most
+            report["goal"] = {"wall_mean_ms": default["ms"]["mean"], "cpu_mean_ms": default["cpu_ms"]["mean"],
+                              "meets_goal_wall": default["ms"]["mean"] <= GOAL_MS,
+                              "meets_goal_cpu": default["cpu_ms"]["mean"] <= GOAL_MS}
     if not args.no_euroc:
         if args.euroc.is_dir():
             report["euroc"] = bench_euroc(args.euroc, OdometryConfig())

@@ -45,9 +45,13 @@ EUROC = shared_data() / "euroc_V1_01_first30"
 
 
 @pytest.fixture(scope="module")
-def flight():
+def world():
+    return build_world(WorldConfig(seed=0, extent_m=30.0))
+
+
+@pytest.fixture(scope="module")
+def flight(world):
     """(camera, frames, Trajectory) of a 24 m loop, 48 frames 0.5 m apart, nadir at 5 m."""
-    world = build_world(WorldConfig(seed=0, extent_m=30.0))
     camera = default_camera(320, 240)
     truth = loop((15.0, 15.0), length_m=24.0, spacing_m=0.5).trajectory(ALTITUDE_M)
     frames = [render(world, camera, pose).image for pose in truth.matrices()]
@@ -152,6 +156,27 @@ def test_a_blank_image_gives_few_tracks_and_holds_the_pose(flight) -> None:
     fresh = VisualOdometry(camera, FixedAltitude(ALTITUDE_M))
     assert fresh.process(blank, 0.0).tracks == 0
     assert fresh.process(frames[0], 1.0).status == "few_tracks"
+
+
+def test_a_sudden_turn_is_recovered_by_feature_matching(world) -> None:
+    """A 90-degree turn between two frames (the survey flight's corners): KLT loses every track, ORB finds the motion."""
+    camera = default_camera(320, 240)
+    before = camera_pose((14.0, 15.0, ALTITUDE_M), yaw_deg=0.0, tilt_deg=90.0)
+    after = camera_pose((14.2, 15.1, ALTITUDE_M), yaw_deg=90.0, tilt_deg=90.0)
+    images = [render(world, camera, pose).image for pose in (before, after)]
+    true_relative = np.linalg.inv(before) @ after
+    odometry = VisualOdometry(camera, FixedAltitude(ALTITUDE_M), initial_pose=before)
+    odometry.process(images[0], 0.0)
+    step = odometry.process(images[1], 1.0)
+    assert step.status == "ok" and step.tracking == "orb"
+    # ORB keypoints are coarser than KLT's sub-pixel tracks: a few centimetres on this 0.22 m step
+    assert np.linalg.norm(step.relative[:3, 3] - true_relative[:3, 3]) <= 0.05
+    assert rotation_angle_deg(step.relative[:3, :3].T @ true_relative[:3, :3]) <= 1.0
+    without = VisualOdometry(camera, FixedAltitude(ALTITUDE_M), OdometryConfig(recover_with_features=False), before)
+    without.process(images[0], 0.0)
+    lost = without.process(images[1], 1.0)
+    assert lost.status == "few_tracks" and lost.tracking == "klt"
+    np.testing.assert_array_equal(lost.pose, before)
 
 
 def test_pure_rotation_is_reported_and_not_integrated() -> None:

@@ -2,12 +2,18 @@
 
 Per frame:
 
-1. **Tracking.** Corners (``cv2.goodFeaturesToTrack``) are followed with pyramidal KLT
+1. **Tracking.** Corners are followed with pyramidal KLT
    (``cv2.calcOpticalFlowPyrLK``) from the previous frame, kept only when tracking them back
    lands within ``fb_max_error_px`` of where they started (forward-backward check). Every
    track remembers where it was in the *reference* frame, the last frame whose pose was
    integrated; motion is always measured reference -> current on undistorted pixels
-   (``cv2.undistortPointsIter`` with the camera's distortion).
+   (``cv2.undistortPointsIter`` with the camera's distortion). KLT starts each point where the
+   previous step's image motion (a homography) moves it, a constant-velocity guess, and again
+   from no motion if that loses the tracks. When fewer than ``min_tracks`` survive (a sudden
+   90-degree turn, a blurred frame), ORB features of the reference frame and this frame are
+   matched instead (ratio test; ``recover_with_features``) and the step says ``tracking="orb"``.
+   After an integrated step the tracks are topped up with new corners
+   (``cv2.goodFeaturesToTrack``, kept ``min_corner_distance_px`` from the surviving ones).
 2. **Motion** (``OdometryConfig.method``):
 
    - ``homography`` (default): ``cv2.findHomography`` (RANSAC), ``cv2.decomposeHomographyMat``
@@ -21,8 +27,8 @@ Per frame:
      median distance of those points to the camera along the expected ground normal.
 
 3. **Degenerate steps** are reported and never integrated: the pose is held and the status
-   says why. ``few_tracks`` (fewer than ``min_tracks`` survived: the reference restarts at
-   this frame), ``low_parallax`` (median track displacement below ``min_parallax_px``: the
+   says why. ``few_tracks`` (fewer than ``min_tracks`` survived, ORB recovery included: the
+   reference restarts at this frame, the motion since the last integrated frame is lost), ``low_parallax`` (median track displacement below ``min_parallax_px``: the
    reference is kept, so the motion accumulates until it is measurable), ``few_inliers``
    and ``no_solution`` (no model, or no physically valid decomposition: the reference
    restarts), ``pure_rotation`` (the displacement left once the measured rotation is taken
@@ -94,6 +100,8 @@ class OdometryConfig:
     ransac_confidence: float = 0.999
     ransac_max_iterations: int = 2000
     max_normal_angle_deg: float = 30.0  # homography: the plane's normal may differ this much from the expected ground
+    recover_with_features: bool = True  # when KLT keeps fewer than min_tracks, match ORB against the reference
+    recovery_features: int = 1500
     cheirality_ratio: float = 0.9  # essential: re-solve when fewer RANSAC inliers than this lie in front of both cameras
     essential_resamples: int = 20
 
@@ -101,7 +109,7 @@ class OdometryConfig:
         if self.method not in METHODS:
             raise InputError(f"odometry method {self.method!r}: expected one of {', '.join(METHODS)}")
         positive_ints = ("max_corners", "min_tracks", "min_inliers", "klt_window_px", "klt_iterations", "ransac_max_iterations",
-                         "essential_resamples")
+                         "essential_resamples", "recovery_features")
         for name in positive_ints:
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
@@ -147,6 +155,8 @@ class OdometryStep:
     # restarting statuses, an earlier one while "low_parallax" / "pure_rotation" hold it. An "ok" step's
     # ``relative`` was measured from the previous step's reference_frame (whose pose was held since).
     reference_frame: int = -1
+    # "klt" (tracks followed from the previous frame) or "orb" (KLT lost them; ORB matches against the reference)
+    tracking: str = "klt"
 
     @property
     def integrated(self) -> bool:
@@ -222,6 +232,9 @@ class VisualOdometry:
         self._reference_timestamp = math.nan
         self._reference_frame = -1
         self._flow_prior = np.eye(3)  # previous -> current image motion (undistorted pixels), KLT's guess
+        self._reference_grey: np.ndarray | None = None
+        self._orb = None  # created on the first recovery
+        self._matcher = None
         self._undistort_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
         self._klt_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(config.klt_iterations), 0.01)
         self._window = (int(config.klt_window_px), int(config.klt_window_px))
@@ -263,16 +276,23 @@ class VisualOdometry:
             return self._step(timestamp, None, "init", len(self._previous_points), 0, 0.0, start)
 
         current_raw, current, reference, previous = self._track(grey)
+        tracking = "klt"
+        if len(current_raw) < self.config.min_tracks and self.config.recover_with_features:
+            # KLT lost the scene (a sudden turn, a blur): match ORB features against the reference frame instead
+            matched = self._match_reference(grey)
+            if len(matched[0]) > len(current_raw):
+                (current_raw, current, reference), previous, tracking = matched, None, "orb"
         tracks = len(current_raw)
         if tracks < self.config.min_tracks:
+            self._flow_prior = np.eye(3)
             self._restart_reference(grey, current_raw, timestamp)
-            return self._step(timestamp, None, "few_tracks", tracks, 0, math.nan, start)
-        reference_is_previous = self._reference_frame == self._frame - 1
+            return self._step(timestamp, None, "few_tracks", tracks, 0, math.nan, start, tracking)
+        reference_is_previous = self._reference_frame == self._frame - 1 and tracking == "klt"
         parallax = float(np.median(np.linalg.norm(current - reference, axis=1)))
         if parallax < self.config.min_parallax_px:
             self._flow_prior = self._fit_flow(previous, current)
             self._hold_reference(grey, current_raw, current, reference)
-            return self._step(timestamp, None, "low_parallax", tracks, 0, parallax, start)
+            return self._step(timestamp, None, "low_parallax", tracks, 0, parallax, start, tracking)
 
         altitude = self.scale.altitude_at(self._reference_timestamp)
         if self.config.method == "homography":
@@ -288,12 +308,12 @@ class VisualOdometry:
             assert relative is not None
             self._pose = self._pose @ relative
             self._restart_reference(grey, current_raw[inlier_mask], timestamp, current[inlier_mask])
-            return self._step(timestamp, relative, "ok", tracks, inliers, parallax, start)
-        if status == "pure_rotation":
+            return self._step(timestamp, relative, "ok", tracks, inliers, parallax, start, tracking)
+        if status == "pure_rotation" and tracking == "klt":
             self._hold_reference(grey, current_raw, current, reference)
         else:
             self._restart_reference(grey, current_raw, timestamp, current)
-        return self._step(timestamp, None, status, tracks, inliers, parallax, start)
+        return self._step(timestamp, None, status, tracks, inliers, parallax, start, tracking)
 
     # -- pieces ---------------------------------------------------------------------------------------------
 
@@ -327,9 +347,9 @@ class VisualOdometry:
         raw, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), self._camera_matrix, self._distortion)
         return raw.reshape(-1, 2)
 
-    def _fit_flow(self, previous: np.ndarray, current: np.ndarray) -> np.ndarray:
+    def _fit_flow(self, previous: np.ndarray | None, current: np.ndarray) -> np.ndarray:
         """Previous -> current homography of the tracks (undistorted pixels): the next frame's motion guess."""
-        if len(previous) >= 8:
+        if previous is not None and len(previous) >= 8:
             homography, _ = cv2.findHomography(previous, current, cv2.RANSAC, 3.0, maxIters=200)
             if homography is not None:
                 return homography
@@ -340,12 +360,21 @@ class VisualOdometry:
 
         KLT starts from where the previous step's image motion (``_flow_prior``, a homography between
         undistorted pixels) moves each point: a constant-velocity guess that keeps fast motion within reach.
+        When the motion changed abruptly and the guess loses the tracks, KLT runs again from no motion.
         """
+        result = self._klt(grey, self._flow_prior)
+        if len(result[0]) < self.config.min_tracks and not np.allclose(self._flow_prior, np.eye(3)):
+            retry = self._klt(grey, np.eye(3))
+            if len(retry[0]) > len(result[0]):
+                result = retry
+        return result
+
+    def _klt(self, grey: np.ndarray, prior: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         previous = self._previous_points
         empty = np.zeros((0, 2), np.float64)
         if len(previous) == 0:
             return np.zeros((0, 2), np.float32), empty, empty, empty
-        guess_undistorted = cv2.perspectiveTransform(self._previous_undistorted.reshape(-1, 1, 2), self._flow_prior)
+        guess_undistorted = cv2.perspectiveTransform(self._previous_undistorted.reshape(-1, 1, 2), prior)
         guess = self._distort(guess_undistorted.reshape(-1, 2)).astype(np.float32).reshape(-1, 1, 2)
         flags = cv2.OPTFLOW_USE_INITIAL_FLOW
         forward, status_f, _ = cv2.calcOpticalFlowPyrLK(
@@ -357,16 +386,36 @@ class VisualOdometry:
             maxLevel=self.config.klt_levels, criteria=self._klt_criteria, flags=flags,
         )
         forward, backward = forward.reshape(-1, 2), backward.reshape(-1, 2)
-        width, height = self.camera.image_width, self.camera.image_height
         keep = (
             (status_f.reshape(-1) == 1)
             & (status_b.reshape(-1) == 1)
             & (np.linalg.norm(backward - previous, axis=1) <= self.config.fb_max_error_px)
-            & (forward[:, 0] >= 0) & (forward[:, 0] <= width - 1)
-            & (forward[:, 1] >= 0) & (forward[:, 1] <= height - 1)
+            & self._inside(forward)
         )
         current_raw = forward[keep].astype(np.float32)
         return current_raw, self._undistort(current_raw), self._reference_points[keep], self._previous_undistorted[keep]
+
+    def _inside(self, points: np.ndarray) -> np.ndarray:
+        width, height = self.camera.image_width, self.camera.image_height
+        return (points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
+
+    def _match_reference(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """ORB matches reference frame -> this frame (Lowe's ratio test): raw and undistorted here, undistorted there."""
+        if self._orb is None:
+            self._orb = cv2.ORB_create(nfeatures=self.config.recovery_features)
+            self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        empty = (np.zeros((0, 2), np.float32), np.zeros((0, 2)), np.zeros((0, 2)))
+        keypoints_ref, descriptors_ref = self._orb.detectAndCompute(self._reference_grey, None)
+        keypoints_cur, descriptors_cur = self._orb.detectAndCompute(grey, None)
+        if descriptors_ref is None or descriptors_cur is None or len(keypoints_ref) < 2 or len(keypoints_cur) < 2:
+            return empty
+        pairs = self._matcher.knnMatch(descriptors_ref, descriptors_cur, k=2)
+        good = [pair[0] for pair in pairs if len(pair) == 2 and pair[0].distance < 0.8 * pair[1].distance]
+        if not good:
+            return empty
+        reference_raw = np.float32([keypoints_ref[m.queryIdx].pt for m in good])
+        current_raw = np.float32([keypoints_cur[m.trainIdx].pt for m in good])
+        return current_raw, self._undistort(current_raw), self._undistort(reference_raw)
 
     def _hold_reference(self, grey: np.ndarray, current_raw: np.ndarray, current: np.ndarray,
                         reference: np.ndarray) -> None:
@@ -401,6 +450,7 @@ class VisualOdometry:
         self._reference_points = undistorted
         self._reference_timestamp = timestamp
         self._reference_frame = self._frame
+        self._reference_grey = grey
 
     def _expected_ground_normal(self) -> np.ndarray:
         """The ground plane's normal in the reference camera frame, as OpenCV's n (n . X = d > 0 for the plane)."""
@@ -545,11 +595,11 @@ class VisualOdometry:
         return None
 
     def _step(self, timestamp: float, relative: np.ndarray | None, status: str, tracks: int, inliers: int,
-              parallax: float, start: float) -> OdometryStep:
+              parallax: float, start: float, tracking: str = "klt") -> OdometryStep:
         return OdometryStep(
             frame=self._frame, timestamp=timestamp, pose=self._pose.copy(), relative=relative, status=status,
             tracks=int(tracks), inliers=int(inliers), parallax_px=float(parallax),
-            ms=(time.perf_counter() - start) * 1000.0, reference_frame=self._reference_frame,
+            ms=(time.perf_counter() - start) * 1000.0, reference_frame=self._reference_frame, tracking=tracking,
         )
 
 
