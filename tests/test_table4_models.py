@@ -231,7 +231,7 @@ def test_default_architecture_is_the_yolov8_module_of_before():
     [
         (
             {"architecture": "yolov9"},
-            "model.architecture 'yolov9' .*allowed: yolov8, yolov3_tiny, yolov5, yolov6, yolov7_tiny",
+            "model.architecture 'yolov9' .*allowed: yolov8, yolov3, yolov3_tiny, yolov5, yolov6, yolov7_tiny",
         ),
         (
             {"architecture": "yolov6", "head": "gdetect"},

@@ -11,6 +11,7 @@ levels' strides.
 | ``yolov8`` (default) | :mod:`~vloc_train.models.yolov8` (n, s; GDetect, TrimYOLO) | anchor-free, DFL | TAL (:class:`~vloc_train.losses.detection.DetectionLoss`) |
 | ``yolov6`` | :mod:`~vloc_train.models.yolov6` (n) | anchor-free, direct distances | TAL, YOLOv6's assigner settings |
 | ``yolov5`` | :class:`~vloc_train.models.yolov5.YoloV5Detector` (n, s, m, l) | anchor-based | YOLOv5 (:class:`~vloc_train.losses.yolov5_detection.AnchorDetectionLoss`) |
+| ``yolov3`` | :mod:`~vloc_train.models.yolov3` (Darknet-53, seed 001) | anchor-based, P3-P5 | YOLOv5 |
 | ``yolov3_tiny`` | :mod:`~vloc_train.models.yolov3_tiny` | anchor-based, P4 and P5 | YOLOv5 |
 | ``yolov7_tiny`` | :mod:`~vloc_train.models.yolov7_tiny` | anchor-based | YOLOv5 |
 """
@@ -24,16 +25,18 @@ from vloc_runtime.subcommands import CommandError
 
 from vloc_train.losses.detection import DetectionLoss
 from vloc_train.losses.yolov5_detection import BOX_IOU_KINDS, AnchorDetectionLoss
+from vloc_train.models.yolov3 import YoloV3
 from vloc_train.models.yolov3_tiny import YoloV3Tiny
 from vloc_train.models.yolov5 import YOLOV5_SCALES, YoloV5Detector
 from vloc_train.models.yolov6 import YOLOV6_ASSIGNER, YOLOV6_SCALES, YoloV6
 from vloc_train.models.yolov7_tiny import YoloV7Tiny
 from vloc_train.models.yolov8 import HEADS, STRUCTURES, TRIM_HEADS, YOLOV8_SCALES, build_yolov8
 
-ARCHITECTURES = ("yolov8", "yolov3_tiny", "yolov5", "yolov6", "yolov7_tiny")
-ANCHOR_BASED = ("yolov3_tiny", "yolov5", "yolov7_tiny")
+ARCHITECTURES = ("yolov8", "yolov3", "yolov3_tiny", "yolov5", "yolov6", "yolov7_tiny")
+ANCHOR_BASED = ("yolov3", "yolov3_tiny", "yolov5", "yolov7_tiny")
 SCALES: dict[str, tuple[str, ...]] = {
     "yolov8": tuple(YOLOV8_SCALES),
+    "yolov3": ("full",),
     "yolov3_tiny": ("tiny",),
     "yolov5": tuple(YOLOV5_SCALES),
     "yolov6": tuple(YOLOV6_SCALES),
@@ -94,6 +97,8 @@ def build_detector(
         return YoloV6(num_classes, scale, reg_max)
     if architecture == "yolov5":
         return YoloV5Detector(num_classes, scale)
+    if architecture == "yolov3":
+        return YoloV3(num_classes)
     if architecture == "yolov3_tiny":
         return YoloV3Tiny(num_classes)
     if architecture == "yolov7_tiny":
