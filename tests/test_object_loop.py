@@ -1,0 +1,137 @@
+"""Seed 001's object-level loop closure: the matcher against hand-computed IoUs and the paper's worked examples.
+
+The paper's Tables 2-4 give each object's box as (cx, cy, w, h) in image fractions and the IoU of the
+historical and current boxes; the means are 0.48 (no loop at 0.7), 0.905 and 0.95 (loops at 0.8).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from vloc_runtime.errors import InputError
+from vloc_runtime.object_loop import (
+    FrameObjects,
+    ObjectLoopDetector,
+    align_boxes,
+    fused_similarity,
+    object_similarity,
+    paired_ious,
+    place_objects,
+    siamese_similarity,
+    signature,
+)
+from vloc_runtime.semantic_library import SemanticLibrary, read_library
+
+LIBRARY = read_library(Path(__file__).resolve().parents[1] / "configs" / "library" / "indoor20.yaml")
+
+
+def frame(rows: list[tuple[str, float, float, float, float]], score: float = 0.9) -> FrameObjects:
+    """Objects from the paper's (class, cx, cy, w, h) rows, on a 1000 x 1000 image."""
+    boxes = np.array([[cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2] for _, cx, cy, w, h in rows]) * 1000
+    return FrameObjects(boxes, tuple(name for name, *_ in rows), np.full(len(rows), score))
+
+
+TABLE2 = (  # different places: historical, current
+    [("clock", .04, .17, .07, .12), ("sofa", .43, .78, .58, .46), ("chair", .82, .76, .25, .45),
+     ("teddy bear", .53, .53, .07, .10), ("teddy bear", .46, .55, .08, .10)],
+    [("clock", .10, .17, .10, .13), ("sofa", .51, .79, .55, .45), ("chair", .89, .77, .23, .44),
+     ("teddy bear", .54, .55, .08, .10), ("teddy bear", .61, .53, .07, .10)],
+)
+TABLE3 = (  # the same place with a dynamic object (handbag) gone
+    [("bed", .53, .57, 1.02, .90), ("chair", .22, .40, .14, .38), ("handbag", .48, .24, .11, .27)],
+    [("bed", .54, .57, 1.00, .96), ("chair", .22, .40, .15, .40)],
+)
+TABLE4 = (  # the same place under changed illumination (the paper's detector calls the tv "tvmonitor")
+    [("tvmonitor", .20, .34, .17, .15), ("sofa", .56, .63, .73, .56), ("chair", .52, .42, .16, .24)],
+    [("tvmonitor", .20, .34, .17, .15), ("sofa", .56, .63, .74, .58), ("chair", .52, .42, .17, .25)],
+)
+
+
+def test_library_has_the_papers_20_static_classes_and_excludes_dynamic_ones():
+    assert len(LIBRARY.static) == 20 and "tv" in LIBRARY.static and "person" in LIBRARY.dynamic
+    assert not LIBRARY.is_static("teddy bear") and not LIBRARY.is_static("handbag")
+    assert LIBRARY.is_static("tvmonitor")  # through the alias
+
+
+def test_hand_computed_iou_of_the_clock_pair():
+    # clock: x 0.005-0.075 vs 0.05-0.15 (overlap 0.025), y 0.11-0.23 vs 0.105-0.235 (overlap 0.12)
+    expected = (0.025 * 0.12) / (0.07 * 0.12 + 0.10 * 0.13 - 0.025 * 0.12)
+    pairs = paired_ious(frame([TABLE2[0][0]]), frame([TABLE2[1][0]]))
+    assert pairs[0][2] == pytest.approx(expected, abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    "table, paper_ious, paper_mean, threshold, loop",
+    [(TABLE2, {"clock": 0.16, "sofa": 0.73, "chair": 0.56}, 0.48, 0.7, False),
+     (TABLE3, {"bed": 0.92, "chair": 0.89}, 0.905, 0.8, True),
+     (TABLE4, {"tv": 1.0, "sofa": 0.95, "chair": 0.90}, 0.95, 0.8, True)],
+)
+def test_the_papers_worked_examples(table, paper_ious, paper_mean, threshold, loop):
+    historical, current = (place_objects(frame(rows), LIBRARY) for rows in table)
+    assert signature(historical) == signature(current)  # dynamic objects left out on both sides
+    ious = {historical.class_names[i]: iou for i, _, iou in paired_ious(historical, current)}
+    assert set(ious) == set(paper_ious)
+    for name, paper_iou in paper_ious.items():
+        assert ious[name] == pytest.approx(paper_iou, abs=0.035)  # the paper rounds; chair 0.529 vs 0.56 is the widest
+    similarity = object_similarity(historical, current)
+    assert similarity == pytest.approx(paper_mean, abs=0.015)
+    detector = ObjectLoopDetector(LIBRARY, threshold=threshold)
+    first = detector.process(0, frame(table[0]))
+    second = detector.process(1, frame(table[1]))
+    assert first.became_keyframe and not first.is_loop
+    assert second.is_loop is loop and second.matched_frame == 0
+    assert second.became_keyframe is (not loop)
+
+
+def test_dynamic_and_unconfident_objects_never_enter_a_signature():
+    objects = FrameObjects(np.array([[0, 0, 10, 10], [5, 5, 20, 20], [1, 1, 9, 9], [0, 0, 4, 4]], float),
+                           ("person", "chair", "dog", "sofa"), np.array([0.99, 0.9, 0.99, 0.2]))
+    kept = place_objects(objects, LIBRARY)
+    assert signature(kept) == "chair:1"
+    assert "person" not in signature(kept) and "dog" not in signature(kept)
+
+
+def test_different_signatures_are_not_compared_unless_tolerated():
+    a = place_objects(frame([("sofa", .5, .5, .2, .2), ("chair", .2, .2, .1, .1)]), LIBRARY)
+    b = place_objects(frame([("sofa", .5, .5, .2, .2)]), LIBRARY)
+    assert object_similarity(a, b) is None
+    # one missed chair: the sofa pairs at IoU 1, the chair counts as 0 over max(2, 1) objects
+    assert object_similarity(a, b, tolerance=1) == pytest.approx(0.5)
+
+
+def test_alignment_recovers_a_shifted_view():
+    rows = [("sofa", .3, .6, .2, .15), ("chair", .6, .4, .1, .12), ("lamp", .8, .7, .05, .2), ("door", .15, .3, .1, .3)]
+    a = place_objects(frame(rows), LIBRARY)
+    shifted = [(name, cx + 0.06, cy - 0.04, w, h) for name, cx, cy, w, h in rows]
+    b = place_objects(frame(shifted), LIBRARY)
+    assert object_similarity(a, b) < 0.6
+    assert object_similarity(a, b, align=True) == pytest.approx(1.0, abs=1e-6)
+    assert np.allclose(align_boxes(a, b), b.boxes[[b.class_names.index(n) for n in a.class_names]], atol=1e-6)
+
+
+def test_frames_without_static_objects_are_neither_loops_nor_keyframes():
+    detector = ObjectLoopDetector(LIBRARY)
+    result = detector.process(0, frame([("person", .5, .5, .2, .4)]))
+    assert result.signature == "" and not result.is_loop and not result.became_keyframe
+    assert detector.keyframes == []
+
+
+def test_fusion_and_siamese_similarity():
+    assert siamese_similarity(0.0, 2.0) == 1.0 and siamese_similarity(2.0, 2.0) == pytest.approx(0.5)
+    assert fused_similarity(0.9, 0.5, 0.5) == pytest.approx(0.7)
+    assert fused_similarity(None, 0.8, 0.25) == pytest.approx(0.6)
+    with pytest.raises(InputError, match="object_weight"):
+        fused_similarity(0.5, 0.5, 1.5)
+
+
+def test_library_round_trips_and_refuses_bad_fields(tmp_path):
+    again = SemanticLibrary.from_json(LIBRARY.to_json())
+    assert again == LIBRARY
+    with pytest.raises(InputError, match="both static and dynamic: chair"):
+        SemanticLibrary("bad", ("chair",), ("chair",), 0.5)
+    with pytest.raises(InputError, match="missing field"):
+        SemanticLibrary.from_mapping({"name": "x", "static": ["a"]})
+    with pytest.raises(InputError, match="3 boxes, 2 class names"):
+        FrameObjects(np.zeros((3, 4)), ("a", "b"), np.zeros(3))
