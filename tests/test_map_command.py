@@ -117,13 +117,18 @@ def test_inputs_that_disagree_exit_2_naming_the_file(tmp_path: Path, capsys, dam
     assert not (tmp_path / "out" / "map.ply").exists()
 
 
-@pytest.mark.slow
-def test_map_of_a_generated_segmentation_split_lies_on_the_ground(tmp_path: Path) -> None:
-    """The synthetic world's (flat) test split with its ground-truth masks: every voxel centroid on z = 0."""
+@pytest.fixture(scope="module")
+def generated_segmentation(tmp_path_factory) -> Path:
     pytest.importorskip("vloc_train")
     from vloc_train.data.synth import generate
 
-    data = generate("segmentation", tmp_path / "seg", seed=5, size="small")
+    return generate("segmentation", tmp_path_factory.mktemp("seg") / "seg", seed=5, size="small")
+
+
+@pytest.mark.slow
+def test_map_of_a_generated_segmentation_split_lies_on_the_ground(tmp_path: Path, generated_segmentation: Path) -> None:
+    """The synthetic world's (flat) test split with its ground-truth masks: every voxel centroid on z = 0."""
+    data = generated_segmentation
     out = tmp_path / "map"
     assert runtime_main(["map", "--quiet", "--labels", str(data / "masks" / "test"), "--camera", str(data / "camera.yaml"),
                          "--images", str(data / "images" / "test"), "--depth", str(data / "depth" / "test"),
@@ -155,3 +160,38 @@ def test_map_command_with_a_segmentation_model(tmp_path: Path) -> None:
     counts = json.loads((out / "class_counts.json").read_text())
     assert len(cloud) == counts["voxels"] > 0 and cloud.labels.max() < 3
     assert counts["labels_from"].startswith("model ")
+
+
+@pytest.mark.slow
+def test_evaluation_script_scores_the_truth_as_perfect_and_noise_as_worse(tmp_path: Path, generated_segmentation: Path) -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import eval_semantic_map
+
+    out = tmp_path / "eval"
+    assert eval_semantic_map.main(["--data", str(generated_segmentation), "--frames", "6", "--out", str(out),
+                                   "--noise-rotation", "0.2"]) == 0
+    result = json.loads((out / "metrics.json").read_text())
+    for key in ("label_accuracy", "map_miou", "geometric_rmse_m", "geometric_p95_m", "completeness"):
+        assert result[key] is not None
+    truth, noisy = result["rows"]
+    assert truth["label_accuracy"] == 1.0 and truth["map_miou"] == 1.0
+    assert truth["geometric_rmse_m"] < 2e-3 and truth["completeness"] > 0.99
+    assert noisy["geometric_rmse_m"] > 10 * truth["geometric_rmse_m"] and noisy["completeness"] < truth["completeness"]
+    assert (out / "top_view_with_sky.png").is_file() and (out / "report.md").read_text().startswith("# Semantic map evaluation")
+
+
+def test_pose_noise_is_seeded_and_zero_noise_is_the_identity() -> None:
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from eval_semantic_map import noisy_poses
+
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, :3, 3] = np.arange(15).reshape(5, 3)
+    np.testing.assert_allclose(noisy_poses(poses, 0.0, 0.0, 0), poses, atol=1e-12)
+    first, again = noisy_poses(poses, 0.02, 0.5, 3), noisy_poses(poses, 0.02, 0.5, 3)
+    np.testing.assert_array_equal(first, again)
+    steps = np.linalg.norm(first[:, :3, 3] - poses[:, :3, 3], axis=1)
+    assert 0 < steps[0] < 0.15 and not np.allclose(first, noisy_poses(poses, 0.02, 0.5, 4))
