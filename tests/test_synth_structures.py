@@ -273,6 +273,18 @@ def test_surface_distance_is_zero_on_samples_and_the_offset_off_them(world):
     np.testing.assert_allclose(surface_distance(flat, queries), np.abs(queries[:, 2]))
 
 
+def test_surface_distance_culling_matches_brute_force(world):
+    """The per-solid culling changes nothing: the same as the minimum over every part."""
+    rng = np.random.default_rng(1)
+    points = np.column_stack([rng.uniform(-2, 42, (3000, 2)), rng.uniform(-1.0, 16.0, 3000)])
+    samples, _ = sample_surface(world, (20.0, 20.0, 40.0, 40.0), spacing_m=0.25)
+    points = np.vstack([points, samples[::5] + rng.normal(0, 0.3, (len(samples[::5]), 3))])
+    reference = points[:, 2].copy()
+    for index in range(len(world.structures)):
+        reference = np.minimum(reference, signed_distances(world.structures, index, points))
+    np.testing.assert_array_equal(signed_surface_distance(world, points), reference)
+
+
 def test_surface_distance_against_dense_samples(world):
     """Nearest-neighbour distance to a dense surface sample bounds the analytic distance from above."""
     from scipy.spatial import cKDTree

@@ -382,11 +382,18 @@ def signed_surface_distance(world: World, points_xyz: np.ndarray) -> np.ndarray:
     solids = getattr(world, "structures", None)
     if solids is None or len(solids) == 0 or len(points) == 0:
         return best
-    # A solid can only lower a point's value where its bounding cylinder lies within |best|.
-    reach = np.abs(best)
-    for index, chosen in _candidates(solids, points, reach):
-        distance = signed_distances(solids, index, points[chosen])
-        best[chosen] = np.minimum(best[chosen], distance)
+    # A solid can only lower a point's value where its bounding cylinder lies within |best|
+    # horizontally (inside points: only solids that contain them). First the solids within
+    # a metre, which settles almost every point near a surface; then, for the points still
+    # farther than that from everything, the solids within their current distance.
+    near_m = 1.0
+    for index, chosen in _candidates(solids, points, np.minimum(np.abs(best), near_m)):
+        best[chosen] = np.minimum(best[chosen], signed_distances(solids, index, points[chosen]))
+    far = np.flatnonzero(best > near_m)
+    if far.size:
+        for index, chosen in _candidates(solids, points[far], best[far]):
+            rows = far[chosen]
+            best[rows] = np.minimum(best[rows], signed_distances(solids, index, points[rows]))
     return best
 
 
