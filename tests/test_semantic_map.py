@@ -321,3 +321,16 @@ def test_inputs_that_disagree_are_refused_with_the_file_named(tmp_path: Path) ->
         read_labels(bad_mask, (70, 96), len(NAMES), 255)
     with pytest.raises(InputError, match="depth scale"):
         FrameReader(camera, MapClasses.create(NAMES), depth_scale=0.0)
+
+
+def test_memory_follows_the_voxels_not_the_frames() -> None:
+    """Re-observing the same place adds no table rows and no capacity: the map's size is its voxel count."""
+    camera = _camera(96, 72)
+    mapper = SemanticMapper(camera, MapClasses.create(NAMES), voxel_size=0.1)
+    image, labels, depth, pose = _scene(camera)
+    mapper.integrate(image, labels, depth, pose)
+    voxels, capacity = len(mapper.fusion), len(mapper.fusion._counts)
+    for _ in range(20):
+        mapper.integrate(image, labels, depth, pose)
+    assert (len(mapper.fusion), len(mapper.fusion._counts)) == (voxels, capacity)
+    assert mapper.result().observations.sum() == mapper.statistics.fused == 21 * (96 * 72)
