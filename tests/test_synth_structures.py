@@ -210,8 +210,11 @@ def test_camera_inside_a_solid_is_refused_and_clear_altitude_lifts_it_out(world,
     index = _buildings(world)[0]
     cx, cy, _ = solids.centre[index]
     inside = camera_pose((cx, cy, 2.0), 0.0, 90.0)
-    with pytest.raises(ValueError, match="inside the building"):
+    with pytest.raises(ValueError, match=r"inside .*the building"):
         render(world, camera, inside)
+    on_roof = camera_pose((cx, cy, solids.top[index] + 1e-4), 0.0, 90.0)
+    with pytest.raises(ValueError, match="within 1 mm"):
+        render(world, camera, on_roof)
     lifted = clear_altitude(world, cx, cy, 2.0, 1.0)
     assert lifted == pytest.approx(solids.top[index] + 1.0)
     assert not inside_solid(world, np.array([[cx, cy, lifted]]), 0.999)[0]

@@ -15,7 +15,8 @@ nearest hit wins over the ground. Class and depth then come from the solid; colo
 the orthophoto on the tops of buildings, cars and benches (their decals) and a
 procedural per-material texture on walls, trunks, crowns and poles, shaded by a fixed
 sun (no cast shadows). Markers and people are drawn only where the ground is what the
-pixel sees, so a solid in front hides them. A camera inside a solid is refused.
+pixel sees, so a solid in front hides them. A camera inside a solid (or within 1 mm of
+one) is refused.
 """
 
 from __future__ import annotations
@@ -408,15 +409,17 @@ _SUN = np.array([math.cos(math.radians(50)) * math.cos(math.radians(-40)),
                  math.cos(math.radians(50)) * math.sin(math.radians(-40)), math.sin(math.radians(50))])
 _AMBIENT = 0.45
 _TILE_PX = 16
+_MIN_CLEARANCE_M = 1e-3
 
 
 def _render_with_solids(world: World, solids: Structures, camera: CameraModel, pose: np.ndarray, visit: int,
                         dynamic_objects: list[WorldObject] | None) -> Render:
     centre = pose[:3, 3]
-    if inside_solid(world, centre[None, :])[0]:
+    # On a surface counts as inside: rays leaving from it would see through the solid (t = 0 is no hit).
+    if inside_solid(world, centre[None, :], margin_m=_MIN_CLEARANCE_M)[0]:
         index = _containing_solid(world, solids, centre)
-        raise ValueError(f"camera at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) is inside the "
-                         f"{solids.describe(index)}: move it out (presets lift such poses, see clear_altitude)")
+        raise ValueError(f"camera at ({centre[0]:.3f}, {centre[1]:.3f}, {centre[2]:.3f}) is inside (or within "
+                         f"1 mm of) the {solids.describe(index)}: move it out (presets lift such poses, see clear_altitude)")
     ground_x, ground_y, ground_depth, ground_hit = ground_intersection(camera, pose)
     solid_t, solid_index, normal = trace_solids(solids, camera, pose)
     in_front = solid_t < np.where(ground_hit, ground_depth, np.float32(np.inf))
