@@ -3,12 +3,13 @@
 
 Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder,
 run folders, or the files themselves). Rows are matched by experiment name
-(``siamese_resnet`` and ``siamese_resnet_cpu`` are both the Siamese ResNet row); when a row
-ran several times the newest run is used. Our figures are test-set figures at the
+(``siamese_resnet`` and ``siamese_resnet_cpu`` are both the Siamese ResNet row); a row that
+ran with several seeds shows mean ± std over them and n, and the notes under the table name
+the rows whose difference is within that spread. Our figures are test-set figures at the
 threshold chosen on validation (the paper reports its validation split; pass
 ``--stage val`` for those).
 
-    vloc-train -m experiment=siamese_yolov5,siamese_resnet,siamese_alexnet,siamese_googlenet
+    vloc-train -m experiment=siamese_yolov5,siamese_resnet,siamese_alexnet,siamese_googlenet seed=1,2,3
     python scripts/table1_siamese.py multirun/2026-12-14/ --out table1.md
 """
 
@@ -19,7 +20,7 @@ import math
 import sys
 from pathlib import Path
 
-from vloc_train.run.tables import newest_metrics
+from vloc_train.run import tables
 
 ROWS = [
     ("siamese_alexnet", "Siamese AlexNet"),
@@ -40,11 +41,6 @@ def _number(value: object) -> float | None:
     return float(value) if isinstance(value, int | float) and math.isfinite(float(value)) else None
 
 
-def _percent(value: object) -> str:
-    number = _number(value)
-    return "-" if number is None else f"{100 * number:.2f}%"
-
-
 def _fixed(value: object, digits: int) -> str:
     number = _number(value)
     return "-" if number is None else f"{number:.{digits}f}"
@@ -53,26 +49,30 @@ def _fixed(value: object, digits: int) -> str:
 def build_table(runs: dict[str, dict], stage: str = "test") -> str:
     header = (
         "| Network | Accuracy paper / ours | Recall paper / ours | Specificity paper / ours | ROC AUC paper / ours "
-        "| PR AUC | Recall@100%P | threshold | params | fp32 MB paper / ours | epochs | experiment |"
+        "| PR AUC | Recall@100%P | threshold | seeds (n) | params | fp32 MB paper / ours | epochs | experiment |"
     )
-    lines = [header, "|" + "---|" * 12]
+    lines = [header, "|" + "---|" * 13]
     for key, label in ROWS:
         paper = PAPER[key]
         run = runs.get(key, {})
 
-        def ours(metric: str, run: dict = run) -> object:
-            return run.get(f"{stage}/{metric}")
+        def percent(metric: str, run: dict = run) -> str:
+            return tables.stat_text(run, f"{stage}/{metric}", digits=2, scale=100, suffix="%")
+
+        def fixed(metric: str, run: dict = run) -> str:
+            return tables.stat_text(run, f"{stage}/{metric}", digits=4)
 
         params = _number(run.get("params"))
         cells = [
             label,
-            f"{_fixed(paper['accuracy'], 2)}% / {_percent(ours('accuracy'))}",
-            f"{_fixed(paper['recall'], 2)}% / {_percent(ours('recall'))}",
-            f"{_fixed(paper['specificity'], 2)}% / {_percent(ours('specificity'))}",
-            f"{_fixed(paper['auc_roc'], 4)} / {_fixed(ours('auc_roc'), 4)}",
-            _fixed(ours("auc_pr"), 4),
-            _percent(ours("recall_at_100p")),
-            _fixed(ours("threshold"), 4),
+            f"{_fixed(paper['accuracy'], 2)}% / {percent('accuracy')}",
+            f"{_fixed(paper['recall'], 2)}% / {percent('recall')}",
+            f"{_fixed(paper['specificity'], 2)}% / {percent('specificity')}",
+            f"{_fixed(paper['auc_roc'], 4)} / {fixed('auc_roc')}",
+            fixed("auc_pr"),
+            percent("recall_at_100p"),
+            fixed("threshold"),
+            tables.seeds_text(run) if run else "-",
             "-" if params is None else f"{params / 1e6:.2f} M",
             f"{_fixed(paper['size_mb'], 0)} / {'-' if params is None else f'{4 * params / 2**20:.1f}'}",
             str(run.get("epochs", "-")),
@@ -82,8 +82,12 @@ def build_table(runs: dict[str, dict], stage: str = "test") -> str:
     note = (
         f"\nOurs: the {stage} split, at the distance threshold chosen on validation (best accuracy). "
         "Paper: seed 000 Table I (Bonn subset + simulated images, 1800 validation pairs) and its text "
-        "(ROC AUC, model sizes). fp32 MB = 4 bytes x parameters / 2^20."
+        "(ROC AUC, model sizes). fp32 MB = 4 bytes x parameters / 2^20. Ours: mean ± sample std over the seeds (n in 'seeds')."
     )
+    for metric in ("accuracy", "auc_roc"):
+        key = f"{stage}/{metric}"
+        scale, unit, digits = (100, " pts", 2) if metric == "accuracy" else (1, "", 4)
+        note += "\n" + tables.notes_block(tables.spread_notes(runs, ROWS, key, scale=scale, unit=unit, digits=digits), key).strip("\n")
     return "\n".join(lines) + "\n" + note + "\n"
 
 
@@ -93,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stage", choices=("val", "test"), default="test", help="which split's metrics to show (default test)")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown here as well as to stdout")
     args = parser.parse_args(argv)
-    runs = newest_metrics(args.paths, ROWS, 'table1_siamese')
+    runs = tables.seed_summaries(args.paths, ROWS, "table1_siamese")
     if not runs:
         print("table1_siamese: error: no Siamese Table I runs (siamese_yolov5/resnet/alexnet/googlenet) found", file=sys.stderr)
         return 2

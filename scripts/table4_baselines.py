@@ -4,10 +4,11 @@
 Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder, run
 folders, or the files themselves) and, optionally, a ``vloc-bench`` ``bench.json`` for params,
 GFLOPs, size and FPS. Rows are matched by experiment name (``yolov6n`` and ``yolov6n_cpu`` are
-both the YOLOv6n row); when a row ran several times the newest run is used. A row with no run
-stays in the table with "not trained" in its metric cells.
+both the YOLOv6n row); a row that ran with several seeds shows mean ± std over them and n, and
+the notes under the table name the rows whose difference is within that spread. A row with no
+run stays in the table with "not trained" in its metric cells.
 
-    vloc-train -m experiment=yolov3_tiny_cpu,yolov5n_markers_cpu,yolov6n_cpu,yolov7_tiny_cpu,yolov8n_cpu,lightv8n_cpu
+    vloc-train -m experiment=yolov3_tiny_cpu,yolov5n_markers_cpu,yolov6n_cpu,yolov7_tiny_cpu,yolov8n_cpu,lightv8n_cpu seed=1,2,3
     vloc-bench bench.models=[yolov3_tiny,yolov5n_markers,yolov6n,yolov7_tiny,yolov8n,lightv8n] bench.imgsz=[320,640]
     python scripts/table4_baselines.py multirun/2026-12-14/ --bench outputs/bench/<time>/bench.json --bench-imgsz 640 --out table4.md
 
@@ -22,7 +23,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from vloc_train.run.tables import bench_rows, emit_table, newest_metrics
+from vloc_train.run import tables
 
 ROWS = [
     ("yolov3_tiny", "YOLOv3-tiny"),
@@ -47,8 +48,8 @@ NOT_TRAINED = "not trained"
 
 def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) -> tuple[str, list[dict]]:
     header = (
-        "| model | P | R | mAP50 | mAP50-95 | Params (M) | Params fused (M) | GFLOPs | Size fp32 (MB) | ORT infer (ms) | FPS (ORT CPU) "
-        "| paper / official (nc 80) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|\n"
+        "| model | P | R | mAP50 | mAP50-95 | seeds (n) | Params (M) | Params fused (M) | GFLOPs | Size fp32 (MB) | ORT infer (ms) "
+        "| FPS (ORT CPU) | paper / official (nc 80) |\n|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|---|\n"
     )
     lines, records = [], []
     for name, label in ROWS:
@@ -69,17 +70,23 @@ def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) ->
             "fps": ort.get("fps"),
             "trained": run is not None,
             "run": (run or {}).get("_file"),
+            "runs": (run or {}).get("_files", []),
+            "seeds": (run or {}).get("_seeds", []),
+            **{
+                f"{key}_std": getattr(((run or {}).get("_spread") or {}).get(f"{stage}/{key}"), "std", None)
+                for key in ("precision", "recall", "map50", "map50_95")
+            },
         }
         records.append(record)
 
-        def cell(key: str, digits: int = 3, scale: float = 1.0, record: dict = record) -> str:
+        def cell(key: str, digits: int = 3, scale: float = 1.0, record: dict = record, run: dict | None = run) -> str:
             value = record[key]
-            if key in ("precision", "recall", "map50", "map50_95") and not record["trained"]:
-                return NOT_TRAINED
+            if key in ("precision", "recall", "map50", "map50_95"):
+                return tables.stat_text(run, f"{stage}/{key}") if record["trained"] else NOT_TRAINED
             return f"{value / scale:.{digits}f}" if isinstance(value, int | float) else "-"
 
         lines.append(
-            f"| {label} | {cell('precision')} | {cell('recall')} | {cell('map50')} | {cell('map50_95')} | "
+            f"| {label} | {cell('precision')} | {cell('recall')} | {cell('map50')} | {cell('map50_95')} | {tables.seeds_text(run)} | "
             f"{cell('params', 2, 1e6)} | {cell('params_fused', 2, 1e6)} | {cell('gflops', 2)} | {cell('size_mb', 1)} | "
             f"{cell('infer_ms', 1)} | {cell('fps', 1)} | {PAPER[name]} |"
         )
@@ -120,15 +127,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.runs and args.bench is None:
         parser.error("give run folders, --bench, or both")
-    metrics = newest_metrics(args.runs, ROWS, 'table4_baselines')
-    table, records = build_table(metrics, bench_rows(args.bench, args.bench_imgsz), args.stage)
+    metrics = tables.seed_summaries(args.runs, ROWS, "table4_baselines")
+    table, records = build_table(metrics, tables.bench_rows(args.bench, args.bench_imgsz), args.stage)
     note = (
         f"\n{args.stage} split, nc = 13 (markers). Params unfused (RepVGG branches and BatchNorm separate), fused as deployed; "
         "GFLOPs of the fused network at the bench size; FPS = 1000 / (pre + infer + post) with onnxruntime on CPU. "
+        "Metrics: mean ± sample std over the seeds (n in 'seeds'). "
         "Paper column: official sizes at nc = 80 and seed 002's statements (V100 GPU, UAVLD).\n"
     )
+    for key in ("map50", "map50_95"):
+        note += tables.notes_block(tables.spread_notes(metrics, ROWS, f"{args.stage}/{key}", scale=100, unit=" pts"), f"{args.stage}/{key}")
     text = "# Table 4 (seed 002 detector comparison), reproduced\n\n" + table + note
-    emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
+    tables.emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
     return 0
 
 

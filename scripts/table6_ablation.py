@@ -4,9 +4,10 @@
 Reads every ``metrics.json`` under the given folders (a ``vloc-train -m`` multirun folder,
 run folders, or the files themselves) and, optionally, a ``vloc-bench`` ``bench.json`` for
 FPS and size. Rows are matched by experiment name (``lightv8n`` and ``lightv8n_cpu`` are
-both the Lightv8n row); when a row ran several times the newest run is used.
+both the Lightv8n row); a row that ran with several seeds shows mean ± std over them and n,
+and the notes under the table name the rows whose difference is within that spread.
 
-    vloc-train -m experiment=yolov8n_cpu,wiou_v8n_cpu,gdetect_v8n_cpu,trim_v8n_cpu,lightv8n_cpu
+    vloc-train -m experiment=yolov8n_cpu,wiou_v8n_cpu,gdetect_v8n_cpu,trim_v8n_cpu,lightv8n_cpu seed=1,2,3
     vloc-bench bench.models=[yolov8n,wiou_v8n,gdetect_v8n,trim_v8n,lightv8n] bench.imgsz=[320,640]
     python scripts/table6_ablation.py multirun/2026-12-14/ --bench outputs/bench/<time>/bench.json --out table6.md
 
@@ -20,7 +21,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from vloc_train.run.tables import bench_rows, emit_table, newest_metrics
+from vloc_train.run.tables import (
+    bench_rows,
+    emit_table,
+    notes_block,
+    seed_summaries,
+    seeds_text,
+    spread_notes,
+    stat_text,
+)
 
 ROWS = [("yolov8n", "YOLOv8n"), ("wiou_v8n", "WIoU-v8n"), ("gdetect_v8n", "GDetect"), ("trim_v8n", "TrimYOLOv8n"), ("lightv8n", "Lightv8n")]
 # What seed 002 states about each row against YOLOv8n (Table 6 text, Table 5 for the trim structure, conclusion).
@@ -40,8 +49,8 @@ def percent(value: float | None, reference: float | None) -> str:
 
 
 def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) -> tuple[str, list[dict]]:
-    header = ("| model | P | R | mAP50 | mAP50-95 | Params (M) | GFLOPs | FPS (ORT CPU) | Size (MB) | ours vs YOLOv8n | paper vs YOLOv8n |\n"
-              "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|\n")
+    header = ("| model | P | R | mAP50 | mAP50-95 | seeds (n) | Params (M) | GFLOPs | FPS (ORT CPU) | Size (MB) | ours vs YOLOv8n | paper vs YOLOv8n |\n"
+              "|---|---:|---:|---:|---:|---|---:|---:|---:|---:|---|---|\n")
     base = metrics.get("yolov8n", {})
     base_bench = bench.get("yolov8n", {})
     lines, records = [], []
@@ -54,6 +63,8 @@ def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) ->
             "params": run.get("params", cost.get("params")), "gflops": cost.get("gflops", run.get("gflops")),
             "fps": (cost.get("onnxruntime") or {}).get("fps"), "size_mb": cost.get("size_mb"),
             "infer_ms": (cost.get("onnxruntime") or {}).get("latency_ms_infer"), "run": run.get("_file"),
+            "runs": run.get("_files", []), "seeds": run.get("_seeds", []),
+            **{f"{key}_std": getattr((run.get("_spread") or {}).get(f"{stage}/{key}"), "std", None) for key in ("precision", "recall", "map50", "map50_95")},
         }  # fmt: skip
         records.append(record)
 
@@ -76,7 +87,8 @@ def build_table(metrics: dict[str, dict], bench: dict[str, dict], stage: str) ->
                 if isinstance(record[key], float) and isinstance(base.get(f"{stage}/{key}"), float):
                     changes.append(f"{short} {100 * (record[key] - base[f'{stage}/{key}']):+.1f} pts")
         lines.append(
-            f"| {label} | {cell('precision')} | {cell('recall')} | {cell('map50')} | {cell('map50_95')} | {cell('params', 3, 1e6)} | "
+            f"| {label} | {stat_text(run, f'{stage}/precision')} | {stat_text(run, f'{stage}/recall')} | {stat_text(run, f'{stage}/map50')} | "
+            f"{stat_text(run, f'{stage}/map50_95')} | {seeds_text(run)} | {cell('params', 3, 1e6)} | "
             f"{cell('gflops', 2)} | {cell('fps', 1)} | {cell('size_mb', 2)} | {', '.join(changes) or ('baseline' if name == 'yolov8n' else '-')} | {PAPER[name]} |"
         )
     return header + "\n".join(lines) + "\n", records
@@ -91,13 +103,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here (default: stdout)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
-    metrics = newest_metrics(args.runs, ROWS, 'table6_ablation')
+    metrics = seed_summaries(args.runs, ROWS, "table6_ablation")
     if not metrics:
         print("error: no metrics.json of the ablation experiments found", file=sys.stderr)
         return 2
     table, records = build_table(metrics, bench_rows(args.bench, args.bench_imgsz), args.stage)
     note = (f"\n{args.stage} split. Params unfused; GFLOPs fused at the bench size (else the training size); FPS = 1000 / (pre + infer + post) "
-            "with onnxruntime on CPU. Paper column: seed 002's statements (V100 GPU, UAVLD).\n")
+            "with onnxruntime on CPU. Metrics: mean ± sample std over the seeds (n in 'seeds'); ours vs YOLOv8n compares the means. "
+            "Paper column: seed 002's statements (V100 GPU, UAVLD).\n")
+    for key in ("map50", "map50_95"):
+        note += notes_block(spread_notes(metrics, ROWS, f"{args.stage}/{key}", scale=100, unit=" pts"), f"{args.stage}/{key}")
     text = "# Table 6 (seed 002 ablation), reproduced\n\n" + table + note
     emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
     return 0
