@@ -26,8 +26,12 @@ def with_structures(world: World) -> World:
     return build_world(dataclasses.replace(world.config, structures=True))
 
 
-def structures_record(world: World, clearance_m: float, lifted_poses: int) -> dict[str, object]:
-    """What a dataset rendered with 3-D solids records about them (dataset.yaml ``structures``)."""
+def structures_record(world: World, clearance_m: float, rule: str, lifted: dict[str, int]) -> dict[str, object]:
+    """What a dataset rendered with 3-D solids records about them (dataset.yaml ``structures``).
+
+    ``rule`` says how the preset keeps cameras ``clearance_m`` from the solids, ``lifted``
+    counts what it had to move (e.g. ``{"lifted_poses": 7}``).
+    """
     solids = world.structures
     counts: dict[str, int] = {}
     if solids is not None:
@@ -38,8 +42,8 @@ def structures_record(world: World, clearance_m: float, lifted_poses: int) -> di
         "solids": counts,
         "pole_class": "building",
         "camera_clearance_m": clearance_m,
-        "lifted_poses": int(lifted_poses),
-        "rule": "a camera closer than camera_clearance_m to a solid is lifted straight up to that far above it",
+        "rule": rule,
+        **{key: int(value) for key, value in lifted.items()},
         "true_surface": "vloc_train.data.synth.structures.surface_distance(world, points) / sample_surface",
     }
 

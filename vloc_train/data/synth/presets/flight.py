@@ -143,11 +143,9 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
                  "depth_meaning": "uint16 = metres along the optical axis x depth_scale; 0 = invalid (sky, > 65.535 m)",
                  "names": list(C.CLASS_NAMES)}
     if structures:
-        extra["structures"] = structures_record(world, CLEARANCE_M, lifted)
-        extra["structures"]["rule"] = ("each trajectory flies at one altitude: altitude_m, or the lowest altitude "
-                                       "that keeps every frame of both passes camera_clearance_m from every solid")
-        extra["structures"].pop("lifted_poses")
-        extra["structures"]["lifted_trajectories"] = int(lifted)
+        rule = ("each trajectory flies at one altitude: altitude_m, or the lowest one keeping every frame of both "
+                "passes camera_clearance_m (+ the localization weave) from every solid (trajectories.<name>.altitude_m)")
+        extra["structures"] = structures_record(world, CLEARANCE_M, rule, {"lifted_trajectories": lifted})
     write_yaml(out / "dataset.yaml", {
         **header("flight", seed, size, options or None),
         "task": "flight",

@@ -99,7 +99,8 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     write_camera(out, camera)
     total_pixels = max(1, int(pixel_counts.sum()))
     options = {"structures": True} if structures else None
-    extra = {"structures": structures_record(world, CLEARANCE_M, lifted)} if structures else {}
+    rule = "a camera closer than camera_clearance_m to a solid is lifted straight up to that far above it"
+    extra = {"structures": structures_record(world, CLEARANCE_M, rule, {"lifted_poses": lifted})} if structures else {}
     write_yaml(out / "dataset.yaml", {
         **header("segmentation", seed, size, options),
         "path": ".",
