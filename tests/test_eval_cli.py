@@ -215,3 +215,150 @@ def test_the_documented_loop_demo_is_the_one_the_quickstart_runs() -> None:
     text = " ".join((REPO / "docs" / "siamese.md").read_text().split())
     assert f"trajectory `{demo.trajectory}`" in text
     assert f"its {counts['localization']} localization frames against the {counts['learning']} learning frames" in text, counts
+
+
+# ---------------------------------------------------------------- files: one pairs CSV, query/reference folders
+
+
+def _raw_pixel_description(path: Path, size: tuple[int, int] = (24, 32)):
+    """Independent of vloc_train.eval.baselines: grey, area-resized, standardised."""
+    import cv2
+    import numpy as np
+
+    grey = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2GRAY)
+    thumb = cv2.resize(grey, (size[1], size[0]), interpolation=cv2.INTER_AREA).astype(np.float64).ravel()
+    return (thumb - thumb.mean()) / thumb.std()
+
+
+def test_a_single_pairs_csv_is_scored_with_the_baselines_beside(tmp_path: Path, pairs_dir: Path) -> None:
+    import csv
+
+    import numpy as np
+
+    from vloc_train.metrics.pairs import auc_roc, evaluate_pairs
+
+    checkpoint = write_untrained_checkpoint(tmp_path / "untrained.ckpt")  # records no data config: none is needed
+    out = tmp_path / "eval"
+    code, stdout, err = inprocess(eval_cli.main, [f"ckpt_path={checkpoint}", f"pairs={pairs_dir / 'test.csv'}", f"out={out}",
+                                                  "files.baselines=[raw_pixels,hog,orb_ransac]"], tmp_path)  # fmt: skip
+    assert code == 0, stdout[-3000:] + err[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    rows = list(csv.DictReader((out / "plots" / "pairs_scores.csv").open()))
+    labels = np.array([int(r["label"]) for r in rows])
+    distances = np.array([float(r["distance"]) for r in rows])
+    assert len(rows) == 24 and metrics["pairs/count"] == 24
+    # At the checkpoint's own threshold (no threshold is chosen on the evaluated pairs).
+    own = evaluate_pairs(labels, distances, SENTINEL_THRESHOLD).metrics
+    assert metrics["pairs/threshold"] == SENTINEL_THRESHOLD and metrics["pairs/accuracy"] == pytest.approx(own["accuracy"])
+    assert metrics["pairs_best/auc_roc"] == pytest.approx(auc_roc(labels, distances), abs=1e-5)
+    # The raw-pixel floor, recomputed here from its definition.
+    described = {p: _raw_pixel_description(Path(p)) for r in rows for p in (r["image_a"], r["image_b"])}
+    raw = np.array([np.sqrt(((described[r["image_a"]] - described[r["image_b"]]) ** 2).mean()) for r in rows])
+    assert metrics["baselines"]["raw_pixels"]["pairs_best/auc_roc"] == pytest.approx(auc_roc(labels, raw), abs=1e-9)
+    for name in ("raw_pixels", "hog", "orb_ransac"):
+        assert f"| {name} |" in stdout and 0.0 <= metrics["baselines"][name]["pairs_best/auc_roc"] <= 1.0
+        assert "retrieval/recall_at_1" in metrics["baselines"][name]  # 12 x 12 matchings: ORB retrieval runs too
+    assert (out / "table.md").read_text() == metrics["table"]
+    for name in ("pairs_pr", "pairs_distance_histogram", "retrieval_pr", "worst_mistakes"):
+        assert (out / "plots" / f"{name}.png").read_bytes()[:4] == b"\x89PNG", name
+
+
+@pytest.fixture(scope="module")
+def place_folders(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[tuple[str, str]]]:
+    """query/ and ref/: two views of each of 8 places (their own file names); the true matches by name."""
+    import cv2
+    import numpy as np
+
+    root = tmp_path_factory.mktemp("places")
+    views = make_pairs_dataset(root / "views", places=8, pairs_per_split={"all": 16}, image_size=40, seed=4)
+    rows = [line.split(",") for line in (views / "all.csv").read_text().splitlines()[1:]]
+    (root / "query").mkdir()
+    (root / "ref").mkdir()
+    truth = []
+    for index, (a, b, label) in enumerate(rows):
+        if label == "1":
+            query, reference = f"q{index:02d}.png", f"r{index:02d}.png"
+            cv2.imwrite(str(root / "query" / query), cv2.imread(str(views / a)))
+            cv2.imwrite(str(root / "ref" / reference), cv2.imread(str(views / b)))
+            truth.append((query, reference))
+    # A reference with no query (a distractor) keeps the indices of the two folders apart.
+    cv2.imwrite(str(root / "ref" / "r00_distractor.png"), np.random.default_rng(9).integers(0, 256, (40, 40, 3), dtype=np.uint8))
+    return root / "query", root / "ref", truth
+
+
+def _folder_eval(tmp_path: Path, queries: Path, references: Path, ground_truth: Path, name: str) -> tuple[int, str, dict]:
+    checkpoint = write_untrained_checkpoint(tmp_path / "untrained.ckpt")
+    out = tmp_path / name
+    code, stdout, err = inprocess(eval_cli.main, [f"ckpt_path={checkpoint}", f"queries={queries}", f"references={references}",
+                                                  f"ground_truth={ground_truth}", f"out={out}"], tmp_path)  # fmt: skip
+    metrics = json.loads((out / "metrics.json").read_text()) if (out / "metrics.json").is_file() else {}
+    return code, stdout + err, metrics
+
+
+def test_query_reference_folders_with_a_csv_or_vpr_bench_ground_truth(tmp_path: Path, place_folders) -> None:
+    import numpy as np
+
+    queries, references, truth = place_folders
+    query_names = sorted(p.name for p in queries.iterdir())
+    reference_names = sorted(p.name for p in references.iterdir())
+    gt_csv = tmp_path / "gt.csv"
+    gt_csv.write_text("query,reference\n" + "".join(f"{q},{r}\n" for q, r in truth))
+    vpr = np.empty((len(query_names), 2), dtype=object)  # VPR-Bench: [query index, [reference indices]]
+    for row, (q, r) in enumerate(truth):
+        vpr[row] = [query_names.index(q), [reference_names.index(r)]]
+    np.save(tmp_path / "ground_truth_new.npy", vpr, allow_pickle=True)
+    pairs = np.array([[query_names.index(q), reference_names.index(r)] for q, r in truth], dtype=np.int64)
+    np.save(tmp_path / "gt_pairs.npy", pairs)
+    results = {}
+    for name, file in (("csv", gt_csv), ("vpr", tmp_path / "ground_truth_new.npy"), ("int", tmp_path / "gt_pairs.npy")):
+        code, output, metrics = _folder_eval(tmp_path, queries, references, file, name)
+        assert code == 0, output[-3000:]
+        results[name] = metrics
+        assert not any(key.startswith("pairs") for key in metrics)
+    keys = [key for key in results["csv"] if key.startswith("retrieval/") and key != "retrieval/source"]
+    assert "retrieval/recall_at_10" in keys and "retrieval/auc_pr" in keys
+    for key in keys:
+        assert results["vpr"][key] == results["csv"][key] == results["int"][key], key
+    # Raw pixels recomputed from their definition: Recall@1 over the folders.
+    described_q = np.stack([_raw_pixel_description(queries / n) for n in query_names])
+    described_r = np.stack([_raw_pixel_description(references / n) for n in reference_names])
+    distances = np.sqrt(((described_q[:, None] - described_r[None]) ** 2).mean(axis=2))
+    truth_index = {query_names.index(q): reference_names.index(r) for q, r in truth}
+    expected = np.mean([np.argmin(distances[q]) == truth_index[q] for q in range(len(query_names))])
+    assert results["csv"]["baselines"]["raw_pixels"]["retrieval/recall_at_1"] == pytest.approx(expected)
+    # The network's Recall@1 is what its best-matches file says.
+    import csv
+
+    best = list(csv.DictReader((tmp_path / "csv" / "plots" / "retrieval_best_matches.csv").open()))
+    assert results["csv"]["retrieval/recall_at_1"] == pytest.approx(np.mean([int(r["correct"]) for r in best]))
+
+
+def test_bad_ground_truth_is_refused_in_one_line(tmp_path: Path, place_folders) -> None:
+    queries, references, truth = place_folders
+    bad = tmp_path / "gt.csv"
+    bad.write_text("query,reference\n" + f"{truth[0][0]},no_such.png\n")
+    code, output, _ = _folder_eval(tmp_path, queries, references, bad, "bad")
+    lines = [line for line in output.splitlines() if line.startswith("vloc-eval: error:")]
+    assert code == 2 and len(lines) == 1 and "no_such.png" in lines[0] and f"{bad}:2" in lines[0], output[-2000:]
+    checkpoint = write_untrained_checkpoint(tmp_path / "untrained.ckpt")
+    code, out, err = inprocess(eval_cli.main, [f"ckpt_path={checkpoint}", f"queries={queries}"], tmp_path)
+    assert code == 2 and "references=" in err and "ground_truth=" in err
+
+
+def test_orb_ransac_counts_inliers_of_a_shifted_view_not_of_another_place() -> None:
+    import cv2
+    import numpy as np
+
+    from vloc_train.eval.baselines import OrbRansac, build_baselines
+
+    rng = np.random.default_rng(0)
+    scene = cv2.GaussianBlur(rng.integers(0, 256, (300, 400), dtype=np.uint8), (0, 0), 1.5)
+    other = cv2.GaussianBlur(rng.integers(0, 256, (300, 400), dtype=np.uint8), (0, 0), 1.5)
+    orb = OrbRansac()
+    view_a, view_b = scene[20:260, 30:350], scene[40:280, 10:330]  # the same place, shifted 20 px
+    same = orb.inliers(orb.describe(view_a), orb.describe(view_b))
+    different = orb.inliers(orb.describe(view_a), orb.describe(other[20:260, 30:350]))
+    assert same >= 50 and different <= 10, (same, different)
+    assert orb.distances(orb.describe(view_a), [orb.describe(view_b)])[0] == pytest.approx(1 / (1 + same))
+    with pytest.raises(ValueError, match="unknown baseline"):
+        build_baselines(["sift"])

@@ -5,6 +5,13 @@ unless ``data=...`` names another dataset config (e.g. a real set for a syntheti
 model). The weights are loaded once; validation runs before test, so thresholds chosen on
 validation apply to test (``stages=[test]`` alone uses the thresholds stored in the checkpoint).
 Refuses a checkpoint of another task than ``task=...`` with one line and exit code 2.
+
+Siamese checkpoints also score files directly, with no train/val/test layout:
+``pairs=CSV`` (``image_a,image_b,label``) and/or ``queries=DIR references=DIR
+ground_truth=FILE`` (a ``query,reference`` CSV or VPR-Bench's ``ground_truth_new.npy``).
+Pair metrics (at the checkpoint's threshold, and at the best one on these pairs), retrieval
+metrics and the classical baselines (raw pixels, HOG, ORB + RANSAC) go into one table
+(``table.md``, printed) and ``metrics.json``; see :mod:`vloc_train.eval.files`.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ from vloc_train.run import errors, provenance, results, spine
 
 log = logging.getLogger("vloc_train.eval")
 CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "debug", "hydra")
+# Files to score directly, without a datamodule (vloc_train.eval.files).
+FILE_INPUTS = ("pairs", "queries", "references", "ground_truth")
 
 
 def evaluate(cfg: DictConfig) -> dict[str, Any]:
@@ -36,6 +45,8 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         check_checkpoint_task(checkpoint, cfg.task.name, ckpt_path)
     module = load_weights(spine.build_module(cfg), checkpoint, ckpt_path) if cfg.get("model") is not None else load_module_from_checkpoint(ckpt_path)
     stored = module.vloc_config or checkpoint.get("vloc_config") or {}
+    if any(cfg.get(key) for key in FILE_INPUTS):
+        return evaluate_files(cfg, module, ckpt_path, stored)
     if cfg.get("data") is not None:
         datamodule = spine.build_datamodule(cfg)
     elif stored.get("data"):
@@ -63,6 +74,38 @@ def evaluate(cfg: DictConfig) -> dict[str, Any]:
         results.save_plots(module, out / "plots", tuple(spine.as_list(cfg.stages)))
         results.write_metrics_json(out / "metrics.json", metrics)
         print(f"metrics: {out / 'metrics.json'}  plots: {out / 'plots'}")
+    return metrics
+
+
+def evaluate_files(cfg: DictConfig, module: Any, ckpt_path: Path, stored: dict[str, Any]) -> dict[str, Any]:
+    """``pairs=CSV`` and/or ``queries=DIR references=DIR ground_truth=FILE``: no data splits, baselines beside."""
+    from vloc_train.eval.files import FileEvalSettings
+    from vloc_train.eval.files import evaluate_files as score_files
+    from vloc_train.eval.inputs import read_pair_set, read_retrieval_set
+
+    if module.task != "siamese":
+        raise CommandError(f"{ckpt_path}: pairs= / queries= evaluate Siamese checkpoints; this one is task '{module.task}'")
+    folders = {key: cfg.get(key) for key in ("queries", "references", "ground_truth")}
+    if any(folders.values()) and not all(folders.values()):
+        missing = ", ".join(f"{key}=" for key, value in folders.items() if not value)
+        raise CommandError(f"retrieval over folders needs queries=, references= and ground_truth=; missing {missing}")
+    pair_set = read_pair_set(cfg.pairs) if cfg.get("pairs") else None
+    retrieval = read_retrieval_set(folders["queries"], folders["references"], folders["ground_truth"]) if all(folders.values()) else None
+    settings = FileEvalSettings(**OmegaConf.to_container(cfg.files, resolve=True)) if cfg.get("files") else FileEvalSettings()
+    out = Path(cfg.out) if cfg.get("out") else Path(cfg.paths.output_dir)
+    try:
+        metrics = score_files(module, pair_set, retrieval, settings, out)
+    except ValueError as error:
+        raise CommandError(str(error)) from None
+    metrics.update(results.network_cost(module))
+    metrics.update(seed=int(cfg.seed), git_sha=provenance.git_sha(), task=module.task, checkpoint=str(ckpt_path),
+                   experiment=str(stored.get("experiment_name", "")))  # fmt: skip
+    from vloc_runtime.formats import atomic_write_text
+
+    atomic_write_text(out / "table.md", metrics["table"])
+    results.write_metrics_json(out / "metrics.json", metrics)
+    print(metrics["table"], end="")
+    print(f"metrics: {out / 'metrics.json'}  table: {out / 'table.md'}  plots: {out / 'plots'}")
     return metrics
 
 
