@@ -169,9 +169,9 @@ def test_a_sudden_turn_is_recovered_by_feature_matching(world) -> None:
     odometry.process(images[0], 0.0)
     step = odometry.process(images[1], 1.0)
     assert step.status == "ok" and step.tracking == "orb"
-    # ORB keypoints are coarser than KLT's sub-pixel tracks: a few centimetres on this 0.22 m step
-    assert np.linalg.norm(step.relative[:3, 3] - true_relative[:3, 3]) <= 0.05
-    assert rotation_angle_deg(step.relative[:3, :3].T @ true_relative[:3, :3]) <= 1.0
+    # ORB's rough homography only aligns the frames; KLT on the aligned frame gives the sub-pixel tracks
+    assert np.linalg.norm(step.relative[:3, 3] - true_relative[:3, 3]) <= 0.01
+    assert rotation_angle_deg(step.relative[:3, :3].T @ true_relative[:3, :3]) <= 0.2
     without = VisualOdometry(camera, FixedAltitude(ALTITUDE_M), OdometryConfig(recover_with_features=False), before)
     without.process(images[0], 0.0)
     lost = without.process(images[1], 1.0)

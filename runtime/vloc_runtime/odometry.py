@@ -11,7 +11,9 @@ Per frame:
    previous step's image motion (a homography) moves it, a constant-velocity guess, and again
    from no motion if that loses the tracks. When fewer than ``min_tracks`` survive (a sudden
    90-degree turn, a blurred frame), ORB features of the reference frame and this frame are
-   matched instead (ratio test; ``recover_with_features``) and the step says ``tracking="orb"``.
+   matched instead (ratio test; ``recover_with_features``): their rough homography warps this
+   frame onto the reference, where KLT follows fresh reference corners to sub-pixel accuracy;
+   the step says ``tracking="orb"``.
    After an integrated step the tracks are topped up with new corners
    (``cv2.goodFeaturesToTrack``, kept ``min_corner_distance_px`` from the surviving ones).
 2. **Motion** (``OdometryConfig.method``):
@@ -400,22 +402,57 @@ class VisualOdometry:
         return (points[:, 0] >= 0) & (points[:, 0] <= width - 1) & (points[:, 1] >= 0) & (points[:, 1] <= height - 1)
 
     def _match_reference(self, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """ORB matches reference frame -> this frame (Lowe's ratio test): raw and undistorted here, undistorted there."""
-        if self._orb is None:
-            self._orb = cv2.ORB_create(nfeatures=self.config.recovery_features)
-            self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        """Correspondences reference frame -> this frame when KLT lost the tracks.
+
+        ORB matches (Lowe's ratio test) give a rough homography between the raw images; this frame is
+        warped onto the reference with it, so that fresh reference corners can be followed by KLT to
+        sub-pixel accuracy (ORB keypoints alone are coarser), and mapped back. Returns raw and
+        undistorted pixels here and undistorted pixels in the reference (empty when nothing matches).
+        """
         empty = (np.zeros((0, 2), np.float32), np.zeros((0, 2)), np.zeros((0, 2)))
+        if self._orb is None:
+            self._orb = cv2.ORB_create(nfeatures=self.config.recovery_features, fastThreshold=10)
+            self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         keypoints_ref, descriptors_ref = self._orb.detectAndCompute(self._reference_grey, None)
         keypoints_cur, descriptors_cur = self._orb.detectAndCompute(grey, None)
         if descriptors_ref is None or descriptors_cur is None or len(keypoints_ref) < 2 or len(keypoints_cur) < 2:
             return empty
         pairs = self._matcher.knnMatch(descriptors_ref, descriptors_cur, k=2)
         good = [pair[0] for pair in pairs if len(pair) == 2 and pair[0].distance < 0.8 * pair[1].distance]
-        if not good:
+        if len(good) < self.config.min_inliers:
             return empty
-        reference_raw = np.float32([keypoints_ref[m.queryIdx].pt for m in good])
-        current_raw = np.float32([keypoints_cur[m.trainIdx].pt for m in good])
-        return current_raw, self._undistort(current_raw), self._undistort(reference_raw)
+        matched_ref = np.float32([keypoints_ref[m.queryIdx].pt for m in good])
+        matched_cur = np.float32([keypoints_cur[m.trainIdx].pt for m in good])
+        rough, mask = cv2.findHomography(matched_ref, matched_cur, cv2.RANSAC, 8.0)
+        if rough is None or mask.sum() < self.config.min_inliers:
+            return empty
+        height, width = grey.shape
+        warped = cv2.warpPerspective(grey, rough, (width, height), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        visible = cv2.warpPerspective(np.full_like(grey, 255), rough, (width, height),
+                                      flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+        corners = cv2.goodFeaturesToTrack(
+            self._reference_grey, maxCorners=self.config.max_corners, qualityLevel=self.config.corner_quality,
+            minDistance=self.config.min_corner_distance_px, mask=cv2.erode(visible, np.ones((15, 15), np.uint8)),
+            blockSize=7,
+        )
+        if corners is None:
+            return empty
+        forward, status_f, _ = cv2.calcOpticalFlowPyrLK(
+            self._reference_grey, warped, corners, None, winSize=self._window, maxLevel=self.config.klt_levels,
+            criteria=self._klt_criteria,
+        )
+        backward, status_b, _ = cv2.calcOpticalFlowPyrLK(
+            warped, self._reference_grey, forward, corners.copy(), winSize=self._window,
+            maxLevel=self.config.klt_levels, criteria=self._klt_criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )
+        corners, forward, backward = corners.reshape(-1, 2), forward.reshape(-1, 2), backward.reshape(-1, 2)
+        current_raw = cv2.perspectiveTransform(forward.reshape(-1, 1, 2), rough).reshape(-1, 2)
+        keep = (
+            (status_f.reshape(-1) == 1) & (status_b.reshape(-1) == 1)
+            & (np.linalg.norm(backward - corners, axis=1) <= self.config.fb_max_error_px) & self._inside(current_raw)
+        )
+        current_raw = current_raw[keep].astype(np.float32)
+        return current_raw, self._undistort(current_raw), self._undistort(corners[keep])
 
     def _hold_reference(self, grey: np.ndarray, current_raw: np.ndarray, current: np.ndarray,
                         reference: np.ndarray) -> None:
