@@ -15,8 +15,10 @@ Per frame of a flight (see docs/localization.md):
    dropped (the drift between two corrections is bounded, so a match across the map is a
    false one), so are those above the distance threshold. The best ``top_k`` survivors are
    verified in embedding-distance order (:mod:`vloc_runtime.place_verification`); the first
-   that passes becomes a loop constraint at its metric pose (keyframe pose composed with the
-   verified relative pose). Without verification the best survivor is accepted and the
+   that passes gives the camera's metric pose. With ``refine`` (default) the keyframe nearest
+   that pose is verified as well (it overlaps the frame most, so its pose is the more precise)
+   and replaces the first if it passes. The result becomes a loop constraint at the metric pose
+   (keyframe pose composed with the verified relative pose). Without verification the best survivor is accepted and the
    constraint is the keyframe's own pose.
 4. **Re-anchoring.** After an accepted loop the odometry continues from the corrected pose
    (``VisualOdometry.set_pose``), in both ``reset`` and ``graph`` modes.
@@ -35,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vloc_runtime.embedding import embedding_distance
 from vloc_runtime.errors import InputError
 from vloc_runtime.loop_correction import CORRECTIONS, GraphNoise, LoopConstraint, make_corrector
 from vloc_runtime.place_verification import Features, PlaceVerifier, Verification
@@ -59,6 +62,7 @@ class LocalizationConfig:
     search_radius_m: float | None = 3.0
     distance_threshold: float = math.inf
     verify: bool = True
+    refine: bool = True
     noise: GraphNoise = field(default_factory=GraphNoise)
 
     def __post_init__(self) -> None:
@@ -262,6 +266,8 @@ class LocalizationSystem:
                     chosen, verification = candidate, check
                 if check.accepted:
                     break
+            if verification.accepted and config.refine:
+                chosen, verification = self._refine(chosen, verification, current, altitude, embedding)
             self.costs.verification_s += time.process_time() - clock
             if not verification.accepted:
                 return LoopEvent(**base, keyframe=chosen.index, keyframe_image=self._image_id(chosen),
@@ -277,6 +283,26 @@ class LocalizationSystem:
         return LoopEvent(**base, keyframe=chosen.index, keyframe_image=self._image_id(chosen),
                          embedding_distance=chosen.distance, verification=verification, accepted=True,
                          reason=reason, correction_m=moved)  # fmt: skip
+
+    def _refine(self, chosen, verification: Verification, current: Features, altitude: float | None,
+                embedding: np.ndarray):  # fmt: skip
+        """Re-verify against the keyframe nearest the verified position, if another: it overlaps most.
+
+        The embedding's best keyframe can be a metre or two from the camera (a neighbour seen
+        with less overlap, so a less precise pose); the verified pose says which keyframe was
+        taken closest to here. Its pose replaces the first only if it verifies too.
+        """
+        offsets = self._map_positions[:, :2] - verification.current_pose[:2, 3]
+        nearest = int(np.argmin(np.einsum("ij,ij->i", offsets, offsets)))
+        if nearest == chosen.index:
+            return chosen, verification
+        self.costs.verifications += 1
+        check = self.verifier.verify(current, self._features_of_keyframe(nearest), self._map_poses[nearest], altitude)
+        if not check.accepted:
+            return chosen, verification
+        stored = getattr(self.map, "embeddings", None)
+        distance = math.nan if stored is None else float(embedding_distance(embedding, stored[nearest], self.map.distance)[0])
+        return type(chosen)(nearest, self.map.image_ids[nearest], distance), check
 
     def _image_id(self, match) -> str:
         return "" if match is None else str(self.map.image_ids[match.index])

@@ -41,6 +41,7 @@ class VerificationConfig:
     """Thresholds of the check; defaults tuned on the synthetic flights (docs/localization.md)."""
 
     max_features: int = 1000
+    orb_levels: int = 8
     ratio_test: float = 0.8
     ransac_threshold_px: float = 3.0
     min_inliers: int = 30
@@ -88,7 +89,7 @@ class PlaceVerifier:
     def __init__(self, camera: CameraModel, config: VerificationConfig = VerificationConfig()):
         self.camera = camera
         self.config = config
-        self._orb = cv2.ORB_create(nfeatures=config.max_features)
+        self._orb = cv2.ORB_create(nfeatures=config.max_features, nlevels=config.orb_levels)
         self._clahe = cv2.createCLAHE(clipLimit=2.0, tileGridSize=(8, 8))
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self._distorted = bool(np.any(np.asarray(camera.distortion_coefficients) != 0))
