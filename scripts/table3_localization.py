@@ -5,7 +5,8 @@ For each trajectory (loop 24 m, figure-8 42.5 m, S 22 m) of a synthetic flight s
 (``vloc-data generate flight``) and each Siamese model: build the keyframe map of the
 learning pass at LSR (``vloc-runtime map-build``), fly the localization pass with
 ``vloc-runtime localize`` at CSR with ``--correction none`` (VO alone; model-independent,
-run once per flight), ``reset`` and ``graph``, and tabulate the average drift (mean
+run once per flight), ``reset`` and ``graph`` (verified loops), and ``reset`` by seed 000's
+own rule (``--no-verify --search-radius 0``: snap to the best embedding match), and tabulate the average drift (mean
 Euclidean distance between estimated and true camera positions over the flight's frames,
 no alignment, in cm), the drift at the flight's end, the loops accepted / queried, the
 paper's figure for the model and the goal (corrected drift <= half the paper's Siamese
@@ -49,6 +50,11 @@ PAPER_CM = {
 }
 GOAL_FRACTION = 0.5  # of the paper's Siamese YOLOv5 figure
 CORRECTIONS = ("reset", "graph")
+# Column name -> localize options. reset / graph verify each loop (a metric pose) and gate the
+# candidates to 3 m around the estimate; reset_paper is seed 000's own rule: snap to the pose of
+# the best embedding match under the threshold, anywhere in the map, without verification.
+RUNS = {"reset": ("reset", []), "graph": ("graph", []),
+        "reset_paper": ("reset", ["--no-verify", "--search-radius", "0"])}  # fmt: skip
 
 
 def paper_row(label: str) -> str | None:
@@ -136,9 +142,9 @@ def table3(args: argparse.Namespace, models: dict[str, Path], altitude: float) -
                 "vo_avg_drift_cm": vo_metrics["avg_drift_cm"], "vo_final_drift_cm": vo_metrics["final_drift_cm"],
                 "vo_ate_rmse_m": vo_metrics["ate_rmse_m"], "vo_command": vo["command"],
             }  # fmt: skip
-            for correction in CORRECTIONS:
-                run = localize(model, args.flight, trajectory, map_dir, correction, args.csr, altitude,
-                               runs / label / trajectory / correction, extra)  # fmt: skip
+            for correction, (mode, options) in RUNS.items():
+                run = localize(model, args.flight, trajectory, map_dir, mode, args.csr, altitude,
+                               runs / label / trajectory / correction, extra + options)  # fmt: skip
                 corrected, summary = run["metrics"]["corrected"], run["summary"]
                 record.update({
                     f"{correction}_avg_drift_cm": corrected["avg_drift_cm"],
@@ -167,8 +173,8 @@ def table3(args: argparse.Namespace, models: dict[str, Path], altitude: float) -
                  f"final = at the last frame), LSR {args.lsr:g} m, CSR {args.csr:g} m, flight set `{args.flight}`.")  # fmt: skip
     lines.append("")
     lines.append("| flight | model | VO alone avg / final | reset avg / final | graph avg / final | loops reset | "
-                 "loops graph | paper (Siamese) | goal <= | met (reset, graph) |")  # fmt: skip
-    lines.append("|---|---|---|---|---|---|---|---|---|---|")
+                 "loops graph | paper-rule reset avg / final (loops) | paper (Siamese) | goal <= | met (reset, graph) |")  # fmt: skip
+    lines.append("|---|---|---|---|---|---|---|---|---|---|---|")
     for r in records:
         met = ", ".join("yes" if r["goal_met"][c] else "no" for c in CORRECTIONS)
         lines.append(
@@ -176,11 +182,16 @@ def table3(args: argparse.Namespace, models: dict[str, Path], altitude: float) -
             f"{_cm(r['reset_avg_drift_cm'])} / {_cm(r['reset_final_drift_cm'])} | "
             f"{_cm(r['graph_avg_drift_cm'])} / {_cm(r['graph_final_drift_cm'])} | "
             f"{r['reset_loops_accepted']}/{r['reset_queries']} | {r['graph_loops_accepted']}/{r['graph_queries']} | "
+            f"{_cm(r['reset_paper_avg_drift_cm'])} / {_cm(r['reset_paper_final_drift_cm'])} "
+            f"({r['reset_paper_loops_accepted']}/{r['reset_paper_queries']}) | "
             f"{_cm(r['paper_avg_drift_cm'])} | {_cm(r['goal_cm'])} | {met} |"
         )  # fmt: skip
     lines.append("")
-    lines.append("Goal: corrected drift <= half the paper's Siamese YOLOv5 figure and never above VO alone. "
-                 "Loops: accepted / queried. VO alone does not depend on the model (one run per flight).")  # fmt: skip
+    lines.append("reset / graph: each loop verified (ORB + RANSAC homography + planar PnP: a metric pose), candidates "
+                 "within 3 m of the estimate. Paper-rule reset: seed 000's rule, snap to the best embedding match "
+                 "under the model's threshold anywhere in the map, no verification. Goal (on reset and graph): "
+                 "corrected drift <= half the paper's Siamese YOLOv5 figure and never above VO alone. Loops: "
+                 "accepted / queried. VO alone does not depend on the model (one run per flight).")  # fmt: skip
     return "\n".join(lines) + "\n", records
 
 
