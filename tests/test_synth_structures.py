@@ -222,6 +222,53 @@ def test_camera_inside_a_solid_is_refused_and_clear_altitude_lifts_it_out(world,
     render(world, camera, camera_pose((cx, cy, lifted), 0.0, 90.0))
 
 
+def _sun_blocked_by_marching(world, points: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """Sphere tracing towards the sun on the signed distances: independent of the analytic ray tests."""
+    solids = world.structures
+    top = float(solids.top.max())
+    position = points + 1e-3 * sun
+    blocked = np.zeros(len(points), bool)
+    active = np.ones(len(points), bool)
+    for _ in range(5000):
+        active &= ~blocked & (position[:, 2] <= top)
+        if not active.any():
+            break
+        here = position[active]
+        distance = np.min([signed_distances(solids, i, here, buried=False) for i in range(len(solids))], axis=0)
+        rows = np.flatnonzero(active)
+        blocked[rows[distance < 1e-6]] = True
+        position[rows] += np.maximum(distance, 1e-4)[:, None] * sun
+    return blocked
+
+
+def test_cast_shadows_darken_exactly_what_a_solid_hides_from_the_sun(world, camera):
+    from vloc_train.data.synth.render import _AMBIENT, _SUN
+
+    solids = world.structures
+    cx, cy, _ = solids.centre[_buildings(world)[0]]
+    pose = camera_pose((cx - 2.0, cy + 2.0, 14.0), 0.0, 90.0)
+    lit, plain = render(world, camera, pose, dynamic_objects=[]), render(world, camera, pose, dynamic_objects=[],
+                                                                        shadows=False)
+    for name in ("classes", "depth", "solid", "hit"):
+        assert np.array_equal(getattr(lit, name), getattr(plain, name)), name
+    darker = (lit.image != plain.image).any(axis=2)
+    ground_factor = _AMBIENT / (_AMBIENT + (1 - _AMBIENT) * _SUN[2])
+    ground = darker & lit.hit
+    assert ground.sum() > 500
+    expected = np.floor(plain.image[ground].astype(np.float64) * ground_factor)
+    assert np.abs(lit.image[ground].astype(np.float64) - expected).max() <= 1.0
+    # Independent check of which ground pixels are in shadow, on a sample.
+    rows, cols = np.nonzero(lit.hit)
+    rng = np.random.default_rng(0)
+    pick = rng.choice(rows.size, 150, replace=False)
+    points = np.column_stack([lit.ground_x[rows[pick], cols[pick]], lit.ground_y[rows[pick], cols[pick]],
+                              np.zeros(pick.size)]).astype(np.float64)
+    blocked = _sun_blocked_by_marching(world, points, _SUN)
+    # A pixel is darker iff its ground point is blocked (a pure-black texel could hide it: none here).
+    np.testing.assert_array_equal(blocked, darker[rows[pick], cols[pick]])
+    assert blocked.sum() > 10
+
+
 def test_structured_render_is_deterministic(camera):
     config = replace(CONFIG, structures=True)
     first, second = World(config), World(config)

@@ -14,7 +14,8 @@ show in the view (near-plane clipped, culled against per-tile ray bounds), and t
 nearest hit wins over the ground. Class and depth then come from the solid; colour is
 the orthophoto on the tops of buildings, cars and benches (their decals) and a
 procedural per-material texture on walls, trunks, crowns and poles, shaded by a fixed
-sun (no cast shadows). Markers and people are drawn only where the ground is what the
+sun, and everything a solid hides from that sun (ground, roofs, walls, markers and
+people on the ground) is darkened to the ambient light: cast shadows. Markers and people are drawn only where the ground is what the
 pixel sees, so a solid in front hides them. A camera inside a solid (or within 1 mm of
 one) is refused.
 """
@@ -42,6 +43,7 @@ from vloc_train.data.synth.structures import (
     Structures,
     inside_solid,
     intersect,
+    shadowed,
 )
 from vloc_train.data.synth.world import World, WorldObject, sheet_geometry
 
@@ -119,10 +121,14 @@ _RAYS32_CACHE: dict = {}
 
 
 def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
-           dynamic_objects: list[WorldObject] | None = None) -> Render:
-    """Render ``world`` from the camera-to-world ``pose``; people and animals as they are on ``visit``."""
+           dynamic_objects: list[WorldObject] | None = None, shadows: bool = True) -> Render:
+    """Render ``world`` from the camera-to-world ``pose``; people and animals as they are on ``visit``.
+
+    ``shadows``: with 3-D solids, darken what they hide from the sun (colour only; a flat
+    world has no shadows either way).
+    """
     if world.structures is not None:
-        return _render_with_solids(world, world.structures, camera, pose, visit, dynamic_objects)
+        return _render_with_solids(world, world.structures, camera, pose, visit, dynamic_objects, shadows)
     ground_x, ground_y, depth, hit = ground_intersection(camera, pose)
     col, row = world.to_px(ground_x, ground_y)
     map_x = col.astype(np.float32)
@@ -413,7 +419,7 @@ _MIN_CLEARANCE_M = 1e-3
 
 
 def _render_with_solids(world: World, solids: Structures, camera: CameraModel, pose: np.ndarray, visit: int,
-                        dynamic_objects: list[WorldObject] | None) -> Render:
+                        dynamic_objects: list[WorldObject] | None, shadows: bool = True) -> Render:
     centre = pose[:3, 3]
     # On a surface counts as inside: rays leaving from it would see through the solid (t = 0 is no hit).
     if inside_solid(world, centre[None, :], margin_m=_MIN_CLEARANCE_M)[0]:
@@ -446,6 +452,8 @@ def _render_with_solids(world: World, solids: Structures, camera: CameraModel, p
     sides = ~top
     if sides.any():
         image[rows[sides], cols[sides]] = _solid_colours(solids, index[sides], points[sides], face_normal[sides])
+    shadow = _shadow_factors(solids, ground_x, ground_y, ground_seen, rows, cols, points, face_normal) \
+        if shadows else None
     dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
     marker_radii = [sheet_geometry(m)[1] * math.sqrt(2.0) for m in world.markers]
     near_markers = possibly_in_view(camera, pose, [(m.x, m.y) for m in world.markers], marker_radii)
@@ -458,11 +466,37 @@ def _render_with_solids(world: World, solids: Structures, camera: CameraModel, p
     for obj, box in zip(candidates, boxes):
         if box is not None:
             _draw_dynamic(image, classes, ground_x, ground_y, ground_seen, obj, box)
+    if shadow is not None:
+        # After the markers and people: they lie on the ground, so the ground's shadow is theirs.
+        shadow_rows, shadow_cols, factor = shadow
+        image[shadow_rows, shadow_cols] = np.clip(image[shadow_rows, shadow_cols] * factor[:, None], 0, 255
+                                                  ).astype(np.uint8)
     sky = ~(ground_hit | in_front)
     if sky.any():
         classes[sky] = C.SKY
         image[sky] = _sky_colour(camera, pose)[sky]
     return Render(image, classes, depth, ground_x, ground_y, ground_seen, pose.copy(), list(dynamic), solid_index)
+
+
+def _shadow_factors(solids: Structures, ground_x: np.ndarray, ground_y: np.ndarray, ground_seen: np.ndarray,
+                    rows: np.ndarray, cols: np.ndarray, points: np.ndarray, normals: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels in a solid's shadow and the factor that leaves them the ambient light only.
+
+    Surfaces turned from the sun are already at ambient; only lit ones are tested.
+    """
+    ground_rows, ground_cols = np.nonzero(ground_seen)
+    ground = np.column_stack([ground_x[ground_rows, ground_cols], ground_y[ground_rows, ground_cols],
+                              np.zeros(ground_rows.size)]).astype(np.float64)
+    facing = normals @ _SUN
+    lit = facing > 1e-6
+    all_rows = np.concatenate([ground_rows, rows[lit]])
+    all_cols = np.concatenate([ground_cols, cols[lit]])
+    all_points = np.vstack([ground, points[lit]])
+    cosine = np.concatenate([np.full(ground_rows.size, _SUN[2]), facing[lit]])
+    hidden = shadowed(solids, all_points, _SUN)
+    factor = _AMBIENT / (_AMBIENT + (1.0 - _AMBIENT) * cosine[hidden])
+    return all_rows[hidden], all_cols[hidden], factor
 
 
 def _containing_solid(world: World, solids: Structures, point: np.ndarray) -> int:

@@ -191,13 +191,14 @@ def intersect(solids: Structures, index: int, origin: np.ndarray, directions: np
               ) -> tuple[np.ndarray, np.ndarray]:
     """Entry ray parameter (inf = miss) and world normal of rays ``origin + t d`` with solid ``index``.
 
-    ``directions`` is (..., 3) float64; t is in units of the direction vectors (the optical-
-    axis depth for the renderer's (x, y, 1) rays). Origins inside the solid do not hit it.
+    ``origin`` is one point (3,) or one per ray (..., 3), ``directions`` (..., 3) float64; t is
+    in units of the direction vectors (the optical-axis depth for the renderer's (x, y, 1)
+    rays). Origins inside the solid do not hit it.
     """
     yaw = math.radians(float(solids.yaw_deg[index]))
     cos, sin = math.cos(yaw), math.sin(yaw)
     rel = np.asarray(origin, np.float64) - solids.centre[index]
-    o = np.array([rel[0] * cos + rel[1] * sin, -rel[0] * sin + rel[1] * cos, rel[2]])
+    o = (rel[..., 0] * cos + rel[..., 1] * sin, -rel[..., 0] * sin + rel[..., 1] * cos, rel[..., 2])
     dx = directions[..., 0] * cos + directions[..., 1] * sin
     dy = -directions[..., 0] * sin + directions[..., 1] * cos
     dz = directions[..., 2]
@@ -220,10 +221,10 @@ def _slab(o: float, d: np.ndarray, half: float) -> tuple[np.ndarray, np.ndarray]
     t1, t2 = (-half - o) / safe, (half - o) / safe
     near, far = np.minimum(t1, t2), np.maximum(t1, t2)
     parallel = d == 0.0
-    if parallel.any():
-        inside = abs(o) <= half
-        near = np.where(parallel, -np.inf if inside else np.inf, near)
-        far = np.where(parallel, np.inf if inside else -np.inf, far)
+    if np.any(parallel):
+        inside = np.abs(o) <= half
+        near = np.where(parallel, np.where(inside, -np.inf, np.inf), near)
+        far = np.where(parallel, np.where(inside, np.inf, -np.inf), far)
     return near, far
 
 
@@ -254,8 +255,8 @@ def _cylinder(o, dx, dy, dz, radius, c):
     r2 = np.where(q == 0.0, r1, quad_c / np.where(q == 0.0, 1.0, q))
     side_near = np.where(disc >= 0, np.minimum(r1, r2), np.inf)
     side_far = np.where(disc >= 0, np.maximum(r1, r2), -np.inf)
-    side_near = np.where(vertical, -np.inf if quad_c <= 0 else np.inf, side_near)
-    side_far = np.where(vertical, np.inf if quad_c <= 0 else -np.inf, side_far)
+    side_near = np.where(vertical, np.where(quad_c <= 0, -np.inf, np.inf), side_near)
+    side_far = np.where(vertical, np.where(quad_c <= 0, np.inf, -np.inf), side_far)
     cap_near, cap_far = _slab(o[2], dz, c)
     near = np.maximum(side_near, cap_near)
     far = np.minimum(side_far, cap_far)
@@ -287,6 +288,59 @@ def _ellipsoid(o, dx, dy, dz, a, b, c):
     norm = np.sqrt(nx * nx + ny * ny + nz * nz)
     norm = np.where(norm > 0, norm, 1.0)
     return t, nx / norm, ny / norm, nz / norm
+
+
+def shadowed(solids: Structures, points: np.ndarray, sun: np.ndarray, offset_m: float = 1e-4,
+             cell_m: float = 2.0) -> np.ndarray:
+    """Which surface points (N, 3) a solid hides from the sun (unit vector towards it, sun[2] > 0).
+
+    Each point's ray towards the sun starts ``offset_m`` up the sun direction (off its own
+    surface) and is intersected with every solid it can reach: those whose bounding box,
+    swept down the sun direction to the lowest point, covers the point's ``cell_m`` grid
+    cell (points are bucketed once, so each solid only touches the cells it can shade).
+    """
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    result = np.zeros(len(points), bool)
+    if len(points) == 0 or len(solids) == 0:
+        return result
+    sun = np.asarray(sun, np.float64)
+    origins = points + offset_m * sun
+    corners = solids.corners()
+    lowest = float(origins[:, 2].min())
+    # Where the sun ray of a point at height `lowest` can meet each corner: shifted back along the sun.
+    shift = np.maximum(corners[..., 2] - lowest, 0.0)[..., None] / sun[2] * sun[:2]
+    swept = np.concatenate([corners[..., :2], corners[..., :2] - shift], axis=1)
+    # Only points inside the region some solid can shade need a cell (far ground may reach the horizon).
+    x0, y0 = swept[..., 0].min(), swept[..., 1].min()
+    x1, y1 = swept[..., 0].max(), swept[..., 1].max()
+    reachable = np.flatnonzero((origins[:, 0] >= x0) & (origins[:, 0] <= x1) & (origins[:, 1] >= y0)
+                               & (origins[:, 1] <= y1))
+    if reachable.size == 0:
+        return result
+    columns = np.floor((origins[reachable, 0] - x0) / cell_m).astype(np.int64)
+    rows = np.floor((origins[reachable, 1] - y0) / cell_m).astype(np.int64)
+    n_rows = int(rows.max()) + 1
+    n_columns = int(columns.max()) + 1
+    key = columns * n_rows + rows
+    by_cell = np.argsort(key, kind="stable")
+    order = reachable[by_cell]
+    bounds = np.searchsorted(key[by_cell], np.arange(n_columns * n_rows + 1))
+    tops = solids.top
+    for index in range(len(solids)):
+        c_lo = max(int(np.floor((swept[index, :, 0].min() - x0) / cell_m)), 0)
+        c_hi = min(int(np.floor((swept[index, :, 0].max() - x0) / cell_m)), n_columns - 1)
+        r_lo = max(int(np.floor((swept[index, :, 1].min() - y0) / cell_m)), 0)
+        r_hi = min(int(np.floor((swept[index, :, 1].max() - y0) / cell_m)), n_rows - 1)
+        if c_hi < c_lo or r_hi < r_lo:
+            continue
+        pieces = [order[bounds[c * n_rows + r_lo]:bounds[c * n_rows + r_hi + 1]] for c in range(c_lo, c_hi + 1)]
+        chosen = np.concatenate(pieces)
+        chosen = chosen[(origins[chosen, 2] < tops[index]) & ~result[chosen]]
+        if chosen.size == 0:
+            continue
+        t, _ = intersect(solids, index, origins[chosen], np.broadcast_to(sun, (chosen.size, 3)))
+        result[chosen[np.isfinite(t)]] = True
+    return result
 
 
 # ----- inside tests, clearance and the true surface ------------------------------------------------
@@ -532,6 +586,6 @@ def _solid_samples(solids: Structures, index: int, spacing: float) -> np.ndarray
     return np.column_stack([world_xy + solids.centre[index, :2], local[:, 2] + solids.centre[index, 2]])
 
 
-__all__ = ["Structures", "build_structures", "structures_of", "intersect", "signed_distances",
+__all__ = ["Structures", "build_structures", "structures_of", "intersect", "shadowed", "signed_distances",
            "signed_surface_distance", "surface_distance", "inside_solid", "clear_altitude", "sample_surface",
            "BOX", "CYLINDER", "ELLIPSOID", "MATERIAL_NAMES", "ORTHOPHOTO_TOPS"]
