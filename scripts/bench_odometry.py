@@ -109,6 +109,7 @@ def accuracy(steps, reference: Trajectory) -> dict:
         "rpe_rot_deg": metrics["rpe_rot_deg"],
         "length_m": float(np.sum(np.linalg.norm(np.diff(reference.positions, axis=0), axis=1))),
         "statuses": dict(Counter(s.status for s in steps)),
+        "orb_recoveries": sum(s.tracking == "orb" for s in steps),
         "median_tracks": float(np.median([s.tracks for s in steps])),
         "median_inliers": float(np.median([s.inliers for s in steps[1:]])) if len(steps) > 1 else 0.0,
     }, estimate

@@ -24,17 +24,22 @@ Per frame:
      seen from the current pose estimate wins (within ``max_normal_angle_deg``). The metric
      translation is t/d times d, the reference camera's height above z = 0 from the scale
      source.
-   - ``essential``: ``cv2.findEssentialMat`` (RANSAC) + ``cv2.recoverPose`` (cheirality),
-     which triangulates the inliers with a unit baseline; the scale is the altitude over the
-     median distance of those points to the camera along the expected ground normal.
+   - ``essential``: ``cv2.findEssentialMat`` (RANSAC) + ``cv2.recoverPose`` (cheirality), which
+     triangulates the inliers with a unit baseline; the scale is the altitude over the reference
+     camera's distance to the plane fitted through those points. A planar scene fits two
+     essential matrices equally well, so a candidate counts only if it explains the inliers
+     (Sampson distance), puts ``cheirality_ratio`` of them in front of both cameras and its
+     plane's normal is within ``max_normal_angle_deg`` of the expected ground; otherwise
+     five-point samples of the inliers are re-solved until one does.
 
 3. **Degenerate steps** are reported and never integrated: the pose is held and the status
    says why. ``few_tracks`` (fewer than ``min_tracks`` survived, ORB recovery included: the
-   reference restarts at this frame, the motion since the last integrated frame is lost), ``low_parallax`` (median track displacement below ``min_parallax_px``: the
-   reference is kept, so the motion accumulates until it is measurable), ``few_inliers``
-   and ``no_solution`` (no model, or no physically valid decomposition: the reference
-   restarts), ``pure_rotation`` (the displacement left once the measured rotation is taken
-   out is below ``min_parallax_px``: translation is unobservable; the reference is kept).
+   reference restarts at this frame, the motion since the last integrated frame is lost),
+   ``low_parallax`` (median track displacement below ``min_parallax_px``: the reference is
+   kept, so the motion accumulates until it is measurable), ``pure_rotation`` (the rotation
+   closest to the homography explains the motion to within ``min_parallax_px``: translation is
+   unobservable; the reference is kept), ``few_inliers`` and ``no_solution`` (no model, or no
+   physically valid decomposition: the reference restarts).
 
 World frame: the frame of ``initial_pose`` (camera-to-world), whose plane z = 0 is the
 ground. ``pose_t = pose_{t-1} @ relative_t`` with ``relative_t = T_{t-1}^-1 T_t``.
@@ -48,7 +53,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -134,10 +139,6 @@ class OdometryConfig:
             raise InputError(f"odometry cheirality_ratio = {self.cheirality_ratio!r}: expected a number in (0, 1]")
         if not 0 < self.max_normal_angle_deg <= 90:
             raise InputError(f"odometry max_normal_angle_deg = {self.max_normal_angle_deg!r}: expected (0, 90]")
-
-    @classmethod
-    def field_names(cls) -> tuple[str, ...]:
-        return tuple(field.name for field in fields(cls))
 
 
 @dataclass
