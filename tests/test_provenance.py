@@ -129,3 +129,21 @@ def test_a_successful_export_keeps_its_log(run_dir: Path, tmp_path: Path) -> Non
     assert code == 0, err[-3000:]
     (log_file,) = (tmp_path / "outputs" / "export").glob("*/export.log")
     assert f"exported {out}" in log_file.read_text() and f"exported {out}" in stdout
+
+
+def _provenance_of(overrides: list[str]) -> provenance.RunProvenance:
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(version_base="1.3", config_dir=str(CONFIG_DIR)):
+        cfg = compose("train", overrides=[*TINY, *overrides])
+    GlobalHydra.instance().clear()
+    return provenance.run_provenance(cfg)
+
+
+def test_the_hash_names_the_config_not_the_folder_it_ran_in(tmp_path: Path) -> None:
+    here = _provenance_of([f"paths.root_dir={tmp_path / 'a'}", f"paths.output_dir={tmp_path / 'a' / 'run1'}"])
+    there = _provenance_of([f"paths.root_dir={tmp_path / 'b'}", f"paths.output_dir={tmp_path / 'b' / 'multirun' / '0'}"])
+    # The run folder reaches the config through trainer.default_root_dir, checkpoint and logger dirs.
+    assert here.resolved["trainer"]["default_root_dir"] != there.resolved["trainer"]["default_root_dir"]
+    assert here.config_hash == there.config_hash
+    other = _provenance_of([f"paths.root_dir={tmp_path / 'a'}", f"paths.output_dir={tmp_path / 'a' / 'run1'}", "+model.lr=0.01"])
+    assert other.config_hash != here.config_hash

@@ -42,8 +42,30 @@ def git_sha(directory: str | Path | None = None) -> str:
 
 
 def config_hash(config: dict[str, Any]) -> str:
-    """12 hex digits of sha256 over the config's canonical JSON (location keys left out)."""
-    kept = {key: value for key, value in config.items() if key not in _NOT_HASHED}
+    """12 hex digits of sha256 over the config's canonical JSON, independent of where the run lives.
+
+    Location keys are left out, and every value that holds one of the config's own ``paths``
+    (the run folder, the checkout, the data folder: checkpoint dirs, logger dirs, dataset paths)
+    has it replaced by ``<paths.NAME>``, so the same config run twice, in two folders or on two
+    machines, hashes the same. A pure function of the resolved mapping: resolved.yaml recomputes it.
+    """
+    paths = config.get("paths") if isinstance(config.get("paths"), dict) else {}
+    # Longest first: output_dir/checkpoints becomes <paths.checkpoint_dir>, not <paths.output_dir>/checkpoints.
+    locations = sorted(((str(value), str(key)) for key, value in paths.items() if isinstance(value, str) and len(value) > 1),
+                       key=lambda item: -len(item[0]))  # fmt: skip
+
+    def placeholders(value: Any) -> Any:
+        if isinstance(value, str):
+            for text, key in locations:
+                value = value.replace(text, f"<paths.{key}>")
+            return value
+        if isinstance(value, dict):
+            return {key: placeholders(item) for key, item in value.items()}
+        if isinstance(value, list | tuple):
+            return [placeholders(item) for item in value]
+        return value
+
+    kept = {key: placeholders(value) for key, value in config.items() if key not in _NOT_HASHED}
     text = json.dumps(kept, sort_keys=True, default=str)
     return hashlib.sha256(text.encode("utf-8")).hexdigest()[:12]
 
