@@ -209,7 +209,11 @@ class LocalizationSystem:
                 corrected = self.corrector.add_odometry(step.relative, True, self._reference_frame)
             else:
                 corrected = self.corrector.add_odometry(motion, False)
-        if step.status in _RESTARTING:
+        # The frame the odometry's next measurement starts from: its own record when it keeps one.
+        reference = int(getattr(step, "reference_frame", -1))
+        if reference >= 0:
+            self._reference_frame = reference
+        elif step.status in _RESTARTING:
             self._reference_frame = frame
         self.costs.correction_s += time.process_time() - clock
 
