@@ -36,8 +36,9 @@ Per frame:
    says why. ``few_tracks`` (fewer than ``min_tracks`` survived, ORB recovery included: the
    reference restarts at this frame, the motion since the last integrated frame is lost),
    ``low_parallax`` (median track displacement below ``min_parallax_px``: the reference is
-   kept, so the motion accumulates until it is measurable), ``pure_rotation`` (the rotation
-   closest to the homography explains the motion to within ``min_parallax_px``: translation is
+   kept, so the motion accumulates until it is measurable), ``pure_rotation`` (the measured
+   rotation explains the motion to within ``min_parallax_px`` -- the decomposition's rotation, or
+   when no decomposition is valid the rotation closest to the homography: translation is
    unobservable; the reference is kept), ``few_inliers`` and ``no_solution`` (no model, or no
    physically valid decomposition: the reference restarts).
 
@@ -505,6 +506,8 @@ class VisualOdometry:
         """Whether the rotation closest to the homography alone explains the motion (within min_parallax_px).
 
         In normalised coordinates H = R + t n^T / d has middle singular value 1; with t -> 0 it becomes R.
+        Only asked when no decomposition is valid: over a plane a small translation is partly absorbed by
+        the closest rotation, so when a valid decomposition exists its own R is used to compensate.
         """
         normalised = self._camera_matrix_inv @ homography @ self._camera_matrix
         u, singular, vt = np.linalg.svd(normalised / np.sign(np.linalg.det(normalised)))
@@ -521,8 +524,6 @@ class VisualOdometry:
         inliers = mask.reshape(-1).astype(bool)
         if inliers.sum() < self.config.min_inliers:
             return "few_inliers", None, inliers, homography
-        if self._is_pure_rotation(homography, reference[inliers], current[inliers]):
-            return "pure_rotation", None, inliers, homography  # the plane's normal is undefined without translation
         _, rotations, translations, normals = cv2.decomposeHomographyMat(homography, self._camera_matrix)
         reference_in = reference[inliers]
         rays = np.column_stack([reference_in, np.ones(len(reference_in))]) @ self._camera_matrix_inv.T
@@ -536,9 +537,12 @@ class VisualOdometry:
             cosine = float(normal @ expected / np.linalg.norm(normal))
             if cosine >= best_cosine:
                 best, best_cosine = (rotation, translation.reshape(3)), cosine
-        if best is None:
-            return "no_solution", None, inliers, homography
+        if best is None:  # without translation the plane's normal is undefined: no candidate may pass
+            rotation_only = self._is_pure_rotation(homography, reference_in, current[inliers])
+            return "pure_rotation" if rotation_only else "no_solution", None, inliers, homography
         rotation, translation_over_distance = best
+        if self._rotation_compensated_parallax(reference_in, current[inliers], rotation) < self.config.min_parallax_px:
+            return "pure_rotation", None, inliers, homography
         return "ok", _relative_from_motion(rotation, translation_over_distance * altitude), inliers, homography
 
     def _essential_motion(self, reference: np.ndarray, current: np.ndarray, altitude: float):
@@ -551,17 +555,18 @@ class VisualOdometry:
         ransac_inliers = mask.reshape(-1).astype(bool)
         if ransac_inliers.sum() < self.config.min_inliers:
             return "few_inliers", None, ransac_inliers
-        # an essential matrix is undefined without translation: test a rotation-only homography first
-        homography, homography_mask = cv2.findHomography(reference, current, cv2.RANSAC, self.config.ransac_threshold_px)
-        if homography is not None and homography_mask.sum() >= ransac_inliers.sum():
-            explained = homography_mask.reshape(-1).astype(bool)
-            if self._is_pure_rotation(homography, reference[explained], current[explained]):
-                return "pure_rotation", None, explained
         wanted = self.config.cheirality_ratio * ransac_inliers.sum()
         best = self._best_essential_pose(essential, reference, current, mask, wanted)
         if best is None:
             best = self._disambiguate_essential(reference, current, ransac_inliers, wanted)
         if best is None:
+            # an essential matrix is undefined without translation: is a rotation-only model enough?
+            homography, homography_mask = cv2.findHomography(reference, current, cv2.RANSAC,
+                                                             self.config.ransac_threshold_px)
+            if homography is not None and homography_mask.sum() >= self.config.min_inliers:
+                explained = homography_mask.reshape(-1).astype(bool)
+                if self._is_pure_rotation(homography, reference[explained], current[explained]):
+                    return "pure_rotation", None, explained
             return "no_solution", None, ransac_inliers
         _, rotation, translation, inliers, plane_distance = best
         if self._rotation_compensated_parallax(reference[inliers], current[inliers], rotation) < self.config.min_parallax_px:
