@@ -74,6 +74,7 @@ from vloc_runtime.semantic_map import (
     with_legend,
 )
 
+_SHORT = {"ground": "gt", "ground truth": "gt", "predicted": "pred", "noisy": "noisy", "visual": "vo"}
 NOISE_TRANSLATION_M = 0.02
 NOISE_ROTATION_DEG = 0.5
 
@@ -118,10 +119,12 @@ def dataset_sequence(data: Path, name: str | None) -> Sequence:
 def dataset_classes(sequence: Sequence) -> tuple[list[str], list[list[int]], int | None]:
     record = yaml.safe_load(sequence.dataset_yaml.read_text()) if sequence.dataset_yaml.is_file() else {}
     names, palette = record.get("names"), record.get("palette")
-    if not names:  # flight datasets carry the synthetic world's class list implicitly
-        from vloc_train.data.synth import classes as synth_classes
+    from vloc_train.data.synth import classes as synth_classes
 
-        names, palette = list(synth_classes.CLASS_NAMES), [list(c) for c in synth_classes.PALETTE]
+    if not names:  # the synthetic world's class list
+        names = list(synth_classes.CLASS_NAMES)
+    if not palette and [str(n) for n in names] == list(synth_classes.CLASS_NAMES):  # flight sets name it without colours
+        palette = [list(c) for c in synth_classes.PALETTE]
     return [str(n) for n in names], palette, record.get("ignore_index", 255)
 
 
@@ -375,7 +378,7 @@ def run(args: argparse.Namespace) -> int:
                    **label_scores(fused, reference, len(names)), **geometric_scores(fused, world),
                    "completeness": completeness(fused, truth_keys)}
             row["iou_per_class"] = {names[c]: v for c, v in row["iou_per_class"].items()}
-            slug = f"{label_name}_{pose_name.split(' ')[0]}".replace(" ", "_")
+            slug = f"labels-{_SHORT[label_name]}_poses-{_SHORT[pose_name.split(' ')[0]]}"
             write_png(args.out / f"top_view_{slug}.png", with_legend(top_view(fused, classes.palette), names, classes.palette,
                                                                      sorted(set(fused.labels.tolist()))))
             rows.append(row)

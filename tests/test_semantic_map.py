@@ -62,8 +62,14 @@ def test_world_points_survive_projection_and_back_projection(pose: np.ndarray) -
     pixels_seed = rng.uniform([2, 2], [camera.image_width - 3, camera.image_height - 3], (400, 2))
     depths = rng.uniform(2.0, 60.0, 400)
     # world points seen inside the image, built from OpenCV's own undistortion (independent of the code under test)
-    normalised = cv2.undistortPointsIter(pixels_seed.reshape(-1, 1, 2), camera.camera_matrix, camera.distortion_coefficients,
-                                         None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)).reshape(-1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+    if hasattr(cv2, "undistortPointsIter"):
+        normalised = cv2.undistortPointsIter(pixels_seed.reshape(-1, 1, 2), camera.camera_matrix,
+                                             camera.distortion_coefficients, None, None, criteria)
+    else:
+        normalised = cv2.undistortPoints(pixels_seed.reshape(-1, 1, 2), camera.camera_matrix, camera.distortion_coefficients,
+                                         criteria=criteria)
+    normalised = normalised.reshape(-1, 2)
     camera_points = np.column_stack([normalised * depths[:, None], depths])
     world = camera_points @ pose[:3, :3].T + pose[:3, 3]
     rvec, tvec = camera_to_world_to_rvec_tvec(pose)

@@ -70,8 +70,13 @@ def undistorted_rays(camera: CameraModel, pixels: np.ndarray) -> np.ndarray:
     pixels = np.ascontiguousarray(np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2))
     if len(pixels) == 0:
         return np.zeros((0, 3))
-    normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
-                                         None, None, _UNDISTORT_CRITERIA).reshape(-1, 2)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
+        normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                             None, None, _UNDISTORT_CRITERIA)
+    else:  # OpenCV 5 folded the iteration criteria into undistortPoints
+        normalised = cv2.undistortPoints(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                         criteria=_UNDISTORT_CRITERIA)
+    normalised = normalised.reshape(-1, 2)
     return np.column_stack([normalised, np.ones(len(normalised))])
 
 
