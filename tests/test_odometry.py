@@ -20,10 +20,13 @@ from vloc_runtime.formats import CameraModel, FormatError, Trajectory
 from vloc_runtime.geometry import camera_to_world_to_rvec_tvec
 from vloc_runtime.odometry import (
     CSV_COLUMNS,
+    RESTARTS_REFERENCE,
+    STATUSES,
     OdometryConfig,
     VisualOdometry,
     nadir_pose,
     run_odometry,
+    undistort_pixels,
     write_odometry_csv,
 )
 from vloc_runtime.trajectory_metrics import trajectory_metrics
@@ -158,6 +161,23 @@ def test_a_blank_image_gives_few_tracks_and_holds_the_pose(flight) -> None:
     assert fresh.process(frames[0], 1.0).status == "few_tracks"
 
 
+def test_reference_frame_follows_the_statuses(flight) -> None:
+    """The frame becomes the reference exactly after the statuses in RESTARTS_REFERENCE; the others keep it."""
+    camera, frames, truth = flight
+    blank = np.full_like(frames[0], 127)
+    sequence = [frames[0], frames[0], frames[1], blank, frames[2], frames[3], frames[3], frames[4]]
+    odometry = VisualOdometry(camera, FixedAltitude(ALTITUDE_M), initial_pose=truth.matrices()[0])
+    steps = [odometry.process(image, float(t)) for t, image in enumerate(sequence)]
+    assert [s.status for s in steps] == ["init", "low_parallax", "ok", "few_tracks", "few_tracks", "ok",
+                                         "low_parallax", "ok"]
+    reference = -1
+    for step in steps:
+        if step.status in RESTARTS_REFERENCE:
+            reference = step.frame
+        assert step.reference_frame == reference
+    assert set(RESTARTS_REFERENCE) | {"low_parallax", "pure_rotation"} == set(STATUSES)
+
+
 def test_a_sudden_turn_is_recovered_by_feature_matching(world) -> None:
     """A 90-degree turn between two frames (the survey flight's corners): KLT loses every track, ORB finds the motion."""
     camera = default_camera(320, 240)
@@ -211,9 +231,7 @@ def undistorted_pixels(camera: CameraModel, points_world: np.ndarray, pose: np.n
     """Project through the distortion (as a real image would) and undistort again (as the odometry does)."""
     rvec, tvec = camera_to_world_to_rvec_tvec(pose)
     raw, _ = cv2.projectPoints(points_world, rvec, tvec, camera.camera_matrix, camera.distortion_coefficients)
-    return cv2.undistortPointsIter(raw, camera.camera_matrix, camera.distortion_coefficients, None,
-                                   camera.camera_matrix, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12),
-                                   ).reshape(-1, 2)
+    return undistort_pixels(raw, camera.camera_matrix, camera.distortion_coefficients)
 
 
 @pytest.mark.parametrize("method", ["homography", "essential"])

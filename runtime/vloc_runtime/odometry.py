@@ -7,7 +7,7 @@ Per frame:
    lands within ``fb_max_error_px`` of where they started (forward-backward check). Every
    track remembers where it was in the *reference* frame, the last frame whose pose was
    integrated; motion is always measured reference -> current on undistorted pixels
-   (``cv2.undistortPointsIter`` with the camera's distortion). KLT starts each point where the
+   (``cv2.undistortPoints`` iterated, with the camera's distortion). KLT starts each point where the
    previous step's image motion (a homography) moves it, a constant-velocity guess, and again
    from no motion if that loses the tracks. When fewer than ``min_tracks`` survive (a sudden
    90-degree turn, a blurred frame), ORB features of the reference frame and this frame are
@@ -75,6 +75,7 @@ __all__ = [
     "VisualOdometry",
     "nadir_pose",
     "run_odometry",
+    "undistort_pixels",
     "write_odometry_csv",
 ]
 
@@ -167,6 +168,25 @@ class OdometryStep:
         return self.status == "ok"
 
 
+_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
+
+
+def undistort_pixels(points: np.ndarray, camera_matrix: np.ndarray, distortion: np.ndarray) -> np.ndarray:
+    """Raw (N, 2) pixels -> undistorted pixels of the same camera matrix, iterated to 1e-9 (not OpenCV's default 5 steps).
+
+    OpenCV 4 names the iterated version ``undistortPointsIter``; OpenCV 5 gives ``undistortPoints`` the criteria.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
+    if len(points) == 0:
+        return np.zeros((0, 2), np.float64)
+    if hasattr(cv2, "undistortPointsIter"):
+        undistorted = cv2.undistortPointsIter(points, camera_matrix, distortion, None, camera_matrix, _UNDISTORT_CRITERIA)
+    else:
+        undistorted = cv2.undistortPoints(points, camera_matrix, distortion, R=None, P=camera_matrix,
+                                          criteria=_UNDISTORT_CRITERIA)
+    return undistorted.reshape(-1, 2)
+
+
 def nadir_pose(altitude_m: float) -> np.ndarray:
     """Camera-to-world pose above the origin at ``altitude_m``, optical axis straight down, image top = north."""
     pose = np.eye(4)
@@ -239,7 +259,6 @@ class VisualOdometry:
         self._reference_grey: np.ndarray | None = None
         self._orb = None  # created on the first recovery
         self._matcher = None
-        self._undistort_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
         self._klt_criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, int(config.klt_iterations), 0.01)
         self._window = (int(config.klt_window_px), int(config.klt_window_px))
 
@@ -313,7 +332,7 @@ class VisualOdometry:
             self._pose = self._pose @ relative
             self._restart_reference(grey, current_raw[inlier_mask], timestamp, current[inlier_mask])
             return self._step(timestamp, relative, "ok", tracks, inliers, parallax, start, tracking)
-        if status == "pure_rotation" and tracking == "klt":
+        if status == "pure_rotation":  # ORB-recovered tracks also pair the reference frame with this one
             self._hold_reference(grey, current_raw, current, reference)
         else:
             self._restart_reference(grey, current_raw, timestamp, current)
@@ -337,13 +356,7 @@ class VisualOdometry:
         return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
 
     def _undistort(self, points: np.ndarray) -> np.ndarray:
-        if len(points) == 0:
-            return np.zeros((0, 2), np.float64)
-        undistorted = cv2.undistortPointsIter(
-            points.reshape(-1, 1, 2).astype(np.float64), self._camera_matrix, self._distortion, None,
-            self._camera_matrix, self._undistort_criteria,
-        )
-        return undistorted.reshape(-1, 2)
+        return undistort_pixels(points, self._camera_matrix, self._distortion)
 
     def _distort(self, undistorted: np.ndarray) -> np.ndarray:
         """Undistorted pixels back to raw pixels through the camera's distortion (for KLT's initial guesses)."""
@@ -546,19 +559,22 @@ class VisualOdometry:
         return "ok", _relative_from_motion(rotation, translation_over_distance * altitude), inliers, homography
 
     def _essential_motion(self, reference: np.ndarray, current: np.ndarray, altitude: float):
-        essential, mask = cv2.findEssentialMat(
-            reference, current, self._camera_matrix, cv2.RANSAC, self.config.ransac_confidence,
-            self.config.ransac_threshold_px, maxIters=self.config.ransac_max_iterations,
-        )
-        if essential is None or mask is None or essential.shape[0] < 3:
-            return "no_solution", None, None
-        ransac_inliers = mask.reshape(-1).astype(bool)
-        if ransac_inliers.sum() < self.config.min_inliers:
-            return "few_inliers", None, ransac_inliers
-        wanted = self.config.cheirality_ratio * ransac_inliers.sum()
-        best = self._best_essential_pose(essential, reference, current, mask, wanted)
-        if best is None:
-            best = self._disambiguate_essential(reference, current, ransac_inliers, wanted)
+        try:
+            essential, mask = cv2.findEssentialMat(
+                reference, current, self._camera_matrix, cv2.RANSAC, self.config.ransac_confidence,
+                self.config.ransac_threshold_px, maxIters=self.config.ransac_max_iterations,
+            )
+        except cv2.error:  # OpenCV 5's five-point solver asserts on exactly degenerate (rotation-only) data
+            essential, mask = None, None
+        best, ransac_inliers = None, None
+        if essential is not None and mask is not None and essential.shape[0] >= 3:
+            ransac_inliers = mask.reshape(-1).astype(bool)
+            if ransac_inliers.sum() < self.config.min_inliers:
+                return "few_inliers", None, ransac_inliers
+            wanted = self.config.cheirality_ratio * ransac_inliers.sum()
+            best = self._best_essential_pose(essential, reference, current, mask, wanted)
+            if best is None:
+                best = self._disambiguate_essential(reference, current, ransac_inliers, wanted)
         if best is None:
             # an essential matrix is undefined without translation: is a rotation-only model enough?
             homography, homography_mask = cv2.findHomography(reference, current, cv2.RANSAC,
@@ -629,7 +645,10 @@ class VisualOdometry:
         mask = ransac_inliers.astype(np.uint8).reshape(-1, 1)
         for _ in range(self.config.essential_resamples):
             sample = rng.choice(indices, 5, replace=False)
-            candidates, _ = cv2.findEssentialMat(reference[sample], current[sample], self._camera_matrix, cv2.RANSAC)
+            try:
+                candidates, _ = cv2.findEssentialMat(reference[sample], current[sample], self._camera_matrix, cv2.RANSAC)
+            except cv2.error:  # a degenerate sample (OpenCV 5 asserts)
+                continue
             if candidates is None or candidates.shape[0] < 3:
                 continue
             best = self._best_essential_pose(candidates, reference, current, mask, wanted)
