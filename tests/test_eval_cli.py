@@ -362,3 +362,47 @@ def test_orb_ransac_counts_inliers_of_a_shifted_view_not_of_another_place() -> N
     assert orb.distances(orb.describe(view_a), [orb.describe(view_b)])[0] == pytest.approx(1 / (1 + same))
     with pytest.raises(ValueError, match="unknown baseline"):
         build_baselines(["sift"])
+
+
+def _hog_by_loops(grey, cell: int = 8, block: int = 2, bins: int = 9, clip: float = 0.2):
+    """HOG pixel by pixel and block by block (the Dalal-Triggs recipe written out), the reference."""
+    import math
+
+    import numpy as np
+
+    height, width = grey.shape
+    cells = np.zeros((height // cell, width // cell, bins))
+    for y in range((height // cell) * cell):
+        for x in range((width // cell) * cell):
+            dx = float(grey[y, x + 1]) - float(grey[y, x - 1]) if 0 < x < width - 1 else 0.0
+            dy = float(grey[y + 1, x]) - float(grey[y - 1, x]) if 0 < y < height - 1 else 0.0
+            angle = math.degrees(math.atan2(dy, dx)) % 180.0
+            position = angle / (180.0 / bins) - 0.5
+            low = math.floor(position)
+            cells[y // cell, x // cell, low % bins] += math.hypot(dx, dy) * (1 - (position - low))
+            cells[y // cell, x // cell, (low + 1) % bins] += math.hypot(dx, dy) * (position - low)
+    out = []
+    for by in range(cells.shape[0] - block + 1):
+        for bx in range(cells.shape[1] - block + 1):
+            v = cells[by : by + block, bx : bx + block].ravel()
+            v = np.minimum(v / math.sqrt((v**2).sum() + 1e-12), clip)
+            out.append(v / math.sqrt((v**2).sum() + 1e-12))
+    return np.concatenate(out)
+
+
+def test_hog_matches_the_recipe_written_out() -> None:
+    import numpy as np
+
+    from vloc_train.eval.baselines import Hog, hog_descriptor
+
+    rng = np.random.default_rng(3)
+    grey = rng.integers(0, 256, (24, 32)).astype(np.uint8)
+    np.testing.assert_allclose(hog_descriptor(grey), _hog_by_loops(grey), atol=1e-6)
+    # Vertical stripes: every gradient is horizontal (0 degrees), split between the bins centred at 10 and 170.
+    stripes = np.zeros((16, 16), np.uint8)
+    stripes[:, ::4] = 255
+    block = hog_descriptor(stripes)[:36].reshape(4, 9)
+    assert np.allclose(block[:, 1:8], 0) and np.allclose(block[:, 0], block[:, 8]) and block[:, 0].min() > 0
+    assert Hog((48, 64)).describe(np.zeros((30, 50, 3), np.uint8)).shape == (5 * 7 * 36,)
+    with pytest.raises(ValueError, match="multiples of 8"):
+        Hog((20, 64))

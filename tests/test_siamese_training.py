@@ -93,3 +93,20 @@ def test_export_parity_and_metadata(run_dir: Path) -> None:
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert embedder.input_size == (32, 32) and embedder.embedding_dim == 32 and embedder.distance == "euclidean"
     assert embedder.distance_threshold == pytest.approx(metrics["val/threshold"])
+
+
+def test_vloc_eval_of_the_test_csv_alone_reproduces_the_test_stage(run_dir: Path, tmp_path: Path) -> None:
+    """``vloc-eval pairs=test.csv`` (no datamodule) scores the run's test pairs as its test stage did."""
+    from vloc_train.cli import eval as eval_cli
+
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    test_csv = run_dir.parents[3] / "pairs" / "test.csv"
+    out = tmp_path / "files"
+    code, stdout, stderr = inprocess(eval_cli.main, [f"ckpt_path={run_dir / 'checkpoints' / 'best.ckpt'}", f"pairs={test_csv}",
+                                                     f"out={out}", "files.baselines=[raw_pixels]"], tmp_path)  # fmt: skip
+    assert code == 0, stdout[-2000:] + stderr[-2000:]
+    scored = json.loads((out / "metrics.json").read_text())
+    assert scored["pairs/threshold"] == pytest.approx(metrics["test/threshold"])
+    for key in ("accuracy", "recall", "specificity", "auc_roc", "auc_pr"):
+        assert scored[f"pairs/{key}"] == pytest.approx(metrics[f"test/{key}"], abs=1e-4), key
+    assert "| raw_pixels |" in stdout

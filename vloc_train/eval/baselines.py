@@ -6,8 +6,8 @@ score all of them:
 
 - ``raw_pixels``: grey thumbnail (area-resized to ``size``), standardised per image (zero
   mean, unit variance, so global brightness changes cancel), Euclidean distance / sqrt(n).
-- ``hog``: OpenCV's HOG (8 px cells, 16 px blocks, 9 orientations) of the grey image resized
-  to ``size``, Euclidean distance.
+- ``hog``: Dalal-Triggs HOG (8 px cells, 2x2-cell blocks, 9 unsigned orientations, L2-Hys)
+  of the grey image resized to ``size``, Euclidean distance.
 - ``orb_ransac``: ORB keypoints (OpenCV, on the grey image scaled so its short side is at
   least ``min_side`` px), Hamming matches with Lowe's ratio test, a RANSAC homography; the
   distance is 1 / (1 + inliers). It compares two images at a time, so retrieval with it
@@ -48,9 +48,46 @@ class RawPixels:
         return np.sqrt(((keys - np.asarray(query, dtype=np.float64).ravel()) ** 2).mean(axis=1))
 
 
+def hog_descriptor(grey: np.ndarray, cell: int = 8, block: int = 2, bins: int = 9, clip: float = 0.2) -> np.ndarray:
+    """Dalal-Triggs HOG of a grey image: unsigned gradient orientations in ``bins`` bins per
+    ``cell`` x ``cell`` cell (votes weighted by magnitude, split linearly between the two
+    nearest bins), ``block`` x ``block``-cell blocks at a one-cell stride, L2-Hys normalised.
+
+    Written with numpy because OpenCV 5 (this project's OpenCV) no longer ships HOGDescriptor.
+    """
+    image = np.asarray(grey, dtype=np.float64)
+    gx = np.zeros_like(image)
+    gy = np.zeros_like(image)
+    gx[:, 1:-1] = image[:, 2:] - image[:, :-2]  # centred [-1, 0, 1]; zero at the border
+    gy[1:-1, :] = image[2:, :] - image[:-2, :]
+    magnitude = np.hypot(gx, gy)
+    orientation = np.rad2deg(np.arctan2(gy, gx)) % 180.0
+    position = orientation / (180.0 / bins) - 0.5  # bin centres at (k + 0.5) * 180 / bins
+    lower = np.floor(position).astype(np.int64)
+    upper_weight = position - lower
+    cells_y, cells_x = image.shape[0] // cell, image.shape[1] // cell
+    if cells_y < block or cells_x < block:
+        raise ValueError(f"image {image.shape[1]}x{image.shape[0]} is smaller than one {block}x{block}-cell block of {cell} px cells")
+    histogram = np.zeros((cells_y, cells_x, bins))
+    rows = (np.arange(cells_y * cell) // cell)[:, None]
+    columns = (np.arange(cells_x * cell) // cell)[None, :]
+    crop = (slice(0, cells_y * cell), slice(0, cells_x * cell))
+    rows, columns = np.broadcast_to(rows, (cells_y * cell, cells_x * cell)), np.broadcast_to(columns, (cells_y * cell, cells_x * cell))
+    for bin_index, weight in ((lower[crop] % bins, 1.0 - upper_weight[crop]), ((lower[crop] + 1) % bins, upper_weight[crop])):
+        np.add.at(histogram, (rows, columns, bin_index), magnitude[crop] * weight)
+    blocks = []
+    for y in range(cells_y - block + 1):
+        for x in range(cells_x - block + 1):
+            vector = histogram[y : y + block, x : x + block].ravel()
+            vector = vector / np.sqrt((vector**2).sum() + 1e-12)
+            vector = np.minimum(vector, clip)
+            blocks.append(vector / np.sqrt((vector**2).sum() + 1e-12))
+    return np.concatenate(blocks).astype(np.float32)
+
+
 @dataclass(frozen=True)
 class Hog:
-    """OpenCV HOG of the grey image resized to ``size`` (height, width; multiples of 8, at least 16)."""
+    """HOG (:func:`hog_descriptor`) of the grey image resized to ``size`` (height, width; multiples of 8, at least 16)."""
 
     size: tuple[int, int] = (48, 64)
     name: str = "hog"
@@ -63,9 +100,7 @@ class Hog:
 
     def describe(self, image_bgr: np.ndarray) -> np.ndarray:
         height, width = self.size
-        hog = cv2.HOGDescriptor((width, height), (16, 16), (8, 8), (8, 8), 9)
-        grey = cv2.resize(_grey(image_bgr), (width, height), interpolation=cv2.INTER_AREA)
-        return hog.compute(grey).ravel().astype(np.float32)
+        return hog_descriptor(cv2.resize(_grey(image_bgr), (width, height), interpolation=cv2.INTER_AREA))
 
     def distances(self, query: np.ndarray, keys: np.ndarray) -> np.ndarray:
         keys = np.asarray(keys, dtype=np.float64).reshape(-1, query.size)

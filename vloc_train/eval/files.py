@@ -94,14 +94,21 @@ class NetworkMethod:
             for start in range(0, len(paths), self.batch_size):
                 batch = paths[start : start + self.batch_size]
                 tensor = torch.from_numpy(np.stack([prepare_image(images[p], self.module.input_size) for p in batch]))
-                embeddings = self.module.network.embed(tensor.to(self.module.device)).double().cpu().numpy()
+                embeddings = self.module.network.embed(tensor.to(self.module.device)).float().cpu().numpy()
                 described.update(zip(batch, embeddings))
         return described
 
     def distances(self, query: np.ndarray, keys: np.ndarray) -> np.ndarray:
-        from vloc_runtime.embedding import embedding_distance
+        """The training side's own pair distance (float32, with its epsilon), so the checkpoint's
+        threshold means here what it meant in the test stage."""
+        import torch
 
-        return embedding_distance(query, keys, self.distance)
+        from vloc_train.models.siamese import pair_distance
+
+        keys = torch.from_numpy(np.ascontiguousarray(keys, dtype=np.float32)).reshape(-1, np.asarray(query).size)
+        query = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32)).reshape(1, -1).expand(keys.shape[0], -1)
+        with torch.no_grad():
+            return pair_distance(query, keys, self.distance).double().numpy()
 
 
 def _describe(method: Any, images: dict[Path, np.ndarray]) -> dict[Path, Any]:
