@@ -102,9 +102,8 @@ def test_depth_is_the_ray_plane_distance_along_the_optical_axis(world, camera, t
     pixels = np.column_stack([cols.ravel(), rows.ravel()]).astype(np.float64)
     # Independent: OpenCV's own iterative undistortion, then the ray/plane intersection.
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
-    # undistortPointsIter: OpenCV 4.14's undistortPoints no longer takes criteria.
-    normalised = cv2.undistortPointsIter(pixels.reshape(-1, 1, 2), camera.camera_matrix,
-                                         camera.distortion_coefficients, None, None, criteria).reshape(-1, 2)
+    normalised = cv2.undistortPoints(pixels.reshape(-1, 1, 2), camera.camera_matrix, camera.distortion_coefficients,
+                                     criteria=criteria).reshape(-1, 2)
     rays_camera = np.column_stack([normalised, np.ones(len(normalised))])
     rays_world = rays_camera @ pose[:3, :3].T
     expected = -pose[2, 3] / rays_world[:, 2]

@@ -192,8 +192,8 @@ def test_segmentation_masks_depth_and_boxes(tiny, tmp_path):
             # Depth against the stored pose and camera: the ray/plane distance along the optical axis.
             rows, cols = np.mgrid[0:camera.image_height:11, 0:camera.image_width:13]
             pixels = np.column_stack([cols.ravel(), rows.ravel()]).astype(np.float64).reshape(-1, 1, 2)
-            normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
-                                                 None, None, criteria).reshape(-1, 2)
+            normalised = cv2.undistortPoints(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                             criteria=criteria).reshape(-1, 2)
             rays = np.column_stack([normalised, np.ones(len(normalised))]) @ pose[:3, :3].T
             expected = np.where(rays[:, 2] < 0, -pose[2, 3] / np.minimum(rays[:, 2], -1e-12), 0.0)
             expected_mm = np.where((expected > 0) & (expected * 1000 <= 65535), np.round(expected * 1000), 0)

@@ -3,6 +3,8 @@
 The reference hashes of the structures-off check were computed from the committed code
 before the solids existed (commit da353b8, run in a separate ``git worktree``), so the
 flat world's renders and the default segmentation / flight files are proven unchanged.
+OpenCV's resampling differs between releases, so the references are per OpenCV version
+(the checks skip, saying so, on a version without references).
 """
 
 from __future__ import annotations
@@ -40,19 +42,34 @@ from vloc_train.data.synth.world import World, WorldConfig, WorldObject, build_w
 
 CONFIG = WorldConfig(seed=3, extent_m=40.0, resolution_m=0.04)
 CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
-# sha256 of (image, classes, depth) bytes of four renders of the flat world, from da353b8.
-FLAT_RENDER_HASHES = (
-    "9db458483cb585617eacb39db0c6aed26fe8d77702ae8cc296394fa7c6f74bbb",
-    "d557b0fca9ec51a4016f991917f38cc0e2b785ba6b7fa2cc6f57c82c441c4e05",
-    "eeec4ca1c5293bbba6cf629eb98b722dd598ea1e0893bfd7ce2baa0b66e117f2",
-    "49ba5816ed47a91de439fa1ebe9efad967e72a38a523fde6e7966c913784be4d",
-)
-FLAT_RENDER_POSES = (((20, 20, 7), 30, 90), ((12, 25, 9), 200, 60), ((30, 8, 5), 95, 45), ((20, 5, 3), 80, 20))
-# sha256 of the sorted "path:sha256" lines of every file of the tiny default datasets, from da353b8.
-DEFAULT_DATASET_DIGESTS = {
-    "segmentation": ("07750b271d59785fc216988a95e46c87ac14b35db7f2a637f15c8990a2b1d95d", 32),
-    "flight": ("159a88b78463c41e19e18dfca9de9d3e90d6f841c10c753b95a54c5a35a75a44", 83),
+# Per OpenCV version, from da353b8: sha256 of (image, classes, depth) bytes of four renders of
+# the flat world, and of the sorted "path:sha256" lines of every file of the tiny default
+# segmentation and flight datasets (with their file counts).
+FLAT_REFERENCES = {
+    "4.14.0": {
+        "renders": ("9db458483cb585617eacb39db0c6aed26fe8d77702ae8cc296394fa7c6f74bbb",
+                    "d557b0fca9ec51a4016f991917f38cc0e2b785ba6b7fa2cc6f57c82c441c4e05",
+                    "eeec4ca1c5293bbba6cf629eb98b722dd598ea1e0893bfd7ce2baa0b66e117f2",
+                    "49ba5816ed47a91de439fa1ebe9efad967e72a38a523fde6e7966c913784be4d"),
+        "segmentation": ("07750b271d59785fc216988a95e46c87ac14b35db7f2a637f15c8990a2b1d95d", 32),
+        "flight": ("159a88b78463c41e19e18dfca9de9d3e90d6f841c10c753b95a54c5a35a75a44", 83),
+    },
+    "5.1.0": {
+        "renders": ("1bc9e13956cc91bded7e0ce0aed6205f249b7ae9a6715f06c14d8dcffd2b03b7",
+                    "1f0c3c3a88aefa154280bf3a150bb9801f8059f0fc11e43bc59304df6a17503a",
+                    "69c8f76b73c5667641ed85f3b1abe3bda96d8ac3613f1f1c9d62e635f44de200",
+                    "31dfc7507f51647ea5d04e6579cd883a81b0f7511b3db25f4cf3db046bd3bbdd"),
+        "segmentation": ("42ee716c1475732e3872ffc27e2ec28c30514a629a91992c66c21c46a004bcef", 32),
+        "flight": ("eec20f88e84b0411c9c068993569984a918bbdc0860b3de88ac38f33dff6c385", 83),
+    },
 }
+FLAT_RENDER_POSES = (((20, 20, 7), 30, 90), ((12, 25, 9), 200, 60), ((30, 8, 5), 95, 45), ((20, 5, 3), 80, 20))
+
+
+def _flat_references() -> dict:
+    if cv2.__version__ not in FLAT_REFERENCES:
+        pytest.skip(f"no da353b8 reference hashes for OpenCV {cv2.__version__} (have {', '.join(FLAT_REFERENCES)})")
+    return FLAT_REFERENCES[cv2.__version__]
 
 
 @pytest.fixture(scope="module")
@@ -66,10 +83,15 @@ def camera():
 
 
 def _undistorted_rays(camera, pose, rows, cols) -> np.ndarray:
-    """World ray directions (x, y, 1 in the camera frame) of pixels, by OpenCV's own undistortion."""
+    """World ray directions (x, y, 1 in the camera frame) of pixels, by OpenCV's own iterative undistortion."""
     pixels = np.column_stack([cols, rows]).astype(np.float64).reshape(-1, 1, 2)
-    normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
-                                         None, None, CRITERIA).reshape(-1, 2)
+    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.14 dropped undistortPoints' criteria
+        normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                             None, None, CRITERIA)
+    else:  # OpenCV 5 has it back and no undistortPointsIter
+        normalised = cv2.undistortPoints(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                         criteria=CRITERIA)
+    normalised = normalised.reshape(-1, 2)
     return np.column_stack([normalised, np.ones(len(normalised))]) @ pose[:3, :3].T
 
 
@@ -94,10 +116,11 @@ def _looking_at(target_xyz, distance: float, yaw: float, tilt: float) -> np.ndar
 # ----- structures off: nothing changed ---------------------------------------------------------------
 
 def test_flat_world_renders_are_byte_identical_to_before():
+    references = _flat_references()
     flat = build_world(CONFIG)
     assert flat.structures is None
     camera = default_camera(160, 120)
-    for visit, ((position, yaw, tilt), expected) in enumerate(zip(FLAT_RENDER_POSES, FLAT_RENDER_HASHES)):
+    for visit, ((position, yaw, tilt), expected) in enumerate(zip(FLAT_RENDER_POSES, references["renders"])):
         view = render(flat, camera, camera_pose(position, yaw, tilt), visit=visit)
         digest = hashlib.sha256()
         for array in (view.image, view.classes, view.depth):
@@ -107,13 +130,15 @@ def test_flat_world_renders_are_byte_identical_to_before():
 
 
 def test_default_segmentation_and_flight_files_are_byte_identical_to_before(tmp_path, monkeypatch):
+    references = _flat_references()
     monkeypatch.setitem(segmentation.SETTINGS, "small", {"images": 6, "width": 160, "height": 120})
     monkeypatch.setitem(flight.SETTINGS, "small", {"width": 96, "height": 72, "survey": False})
     monkeypatch.setitem(flight.PASSES, "learning", (2.0, "noon", 0))
     monkeypatch.setitem(flight.PASSES, "localization", (4.0, "evening", 1))
     for module in (segmentation, flight):
         monkeypatch.setattr(module, "preset_world", lambda seed: build_world(replace(CONFIG, seed=int(seed))))
-    for preset, (expected, count) in DEFAULT_DATASET_DIGESTS.items():
+    for preset in ("segmentation", "flight"):
+        expected, count = references[preset]
         out = generate(preset, tmp_path / preset, seed=0)
         files = sorted(p for p in out.rglob("*") if p.is_file())
         # New files (the flight passes' depth/ and masks/) are allowed; every old one must be unchanged.
@@ -220,6 +245,11 @@ def test_camera_inside_a_solid_is_refused_and_clear_altitude_lifts_it_out(world,
     assert not inside_solid(world, np.array([[cx, cy, lifted]]), 0.999)[0]
     assert clear_altitude(world, cx, cy, 30.0, 1.0) == 30.0
     render(world, camera, camera_pose((cx, cy, lifted), 0.0, 90.0))
+    assert clear_altitude(world, cx, cy, 2.0, 1.0, lift_above_m=6.0) == pytest.approx(solids.top[index] + 6.0)
+    # Beside the wall but within the clearance counts too; clear of it, nothing moves.
+    beside = cx + solids.half[index, 0] + 0.5
+    assert clear_altitude(world, beside, cy, 2.0, 1.0) == pytest.approx(solids.top[index] + 1.0)
+    assert clear_altitude(world, beside + 1.0, cy, 2.0, 1.0) == 2.0
 
 
 def _sun_blocked_by_marching(world, points: np.ndarray, sun: np.ndarray) -> np.ndarray:

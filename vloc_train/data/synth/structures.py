@@ -472,12 +472,15 @@ def inside_solid(world: World, points_xyz: np.ndarray, margin_m: float = 0.0) ->
     return result
 
 
-def clear_altitude(world: World, x: float, y: float, altitude_m: float, clearance_m: float) -> float:
-    """The lowest height >= ``altitude_m`` at (x, y) that is at least ``clearance_m`` from every solid.
+def clear_altitude(world: World, x: float, y: float, altitude_m: float, clearance_m: float,
+                   lift_above_m: float | None = None) -> float:
+    """A height for a camera at (x, y, ``altitude_m``) that keeps it ``clearance_m`` from every solid.
 
-    A camera inside or too near a solid is lifted straight up to ``clearance_m`` above the
-    highest solid that reaches within ``clearance_m`` of its vertical line.
+    Unchanged when the camera is already that clear; otherwise it goes straight up to
+    ``lift_above_m`` (default ``clearance_m``, at least ``clearance_m``) above the highest
+    solid that reaches within ``clearance_m`` of its vertical line.
     """
+    lift = clearance_m if lift_above_m is None else max(float(lift_above_m), clearance_m)
     point = np.array([[x, y, altitude_m]], np.float64)
     if not inside_solid(world, point, clearance_m)[0]:
         return float(altitude_m)
@@ -490,7 +493,7 @@ def clear_altitude(world: World, x: float, y: float, altitude_m: float, clearanc
         probe[0, 2] = solids.centre[index, 2]
         if signed_distances(solids, index, probe, buried=False)[0] < clearance_m:
             tops.append(float(solids.top[index]))
-    return max(float(altitude_m), max(tops) + clearance_m) if tops else float(altitude_m)
+    return max(float(altitude_m), max(tops) + lift) if tops else float(altitude_m)
 
 
 def sample_surface(world: World, bounds: tuple[float, float, float, float], spacing_m: float = 0.05

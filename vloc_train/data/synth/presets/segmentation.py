@@ -13,8 +13,8 @@ of ``box_names``), ``poses/{split}.txt`` (TUM camera-to-world, sorted file-name 
 3-D solids (buildings, trees, cars, benches, poles; see ``structures.py``): masks and
 depth are those of the nearest surface, boxes are the silhouettes of the standing
 objects (``solid_labels.py``), and a camera closer than ``CLEARANCE_M`` to a solid is
-lifted straight up until it is that far above it (``structures.clear_altitude``; the
-stored pose is the lifted one). Off (the default), the files are byte-identical to the
+lifted straight up to the preset's lowest altitude (6 m) above that solid's top, as if
+it stood on the roof (``structures.clear_altitude``; the stored pose is the lifted one). Off (the default), the files are byte-identical to the
 flat world's of earlier versions.
 """
 
@@ -78,7 +78,7 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
         aim = rng.uniform(margin, world.extent_m - margin, 2)
         pose = pose_aimed_at(aim, altitude, yaw, tilt, float(rng.uniform(-5, 5)), max_back_m=25.0)
         if structures:
-            clear = clear_altitude(world, pose[0, 3], pose[1, 3], pose[2, 3], CLEARANCE_M)
+            clear = clear_altitude(world, pose[0, 3], pose[1, 3], pose[2, 3], CLEARANCE_M, ALTITUDE_RANGE_M[0])
             lifted += clear != pose[2, 3]
             pose[2, 3] = clear
         visit = int(rng.integers(0, 1 << 30))
@@ -99,7 +99,8 @@ def write_dataset(out: Path, seed: int, size: str, progress: Progress, writer: B
     write_camera(out, camera)
     total_pixels = max(1, int(pixel_counts.sum()))
     options = {"structures": True} if structures else None
-    rule = "a camera closer than camera_clearance_m to a solid is lifted straight up to that far above it"
+    rule = (f"a camera closer than camera_clearance_m to a solid is lifted straight up to {ALTITUDE_RANGE_M[0]:g} m "
+            "(the lowest altitude) above the top of the highest solid near its vertical")
     extra = {"structures": structures_record(world, CLEARANCE_M, rule, {"lifted_poses": lifted})} if structures else {}
     write_yaml(out / "dataset.yaml", {
         **header("segmentation", seed, size, options),
