@@ -1,6 +1,8 @@
 # @package _global_
 # Seed 003 Table II row yolov5s_bisenetv2 sized for a 2-core CPU: synthetic segmentation set (small,
-# 120 images 320x240) at 128x160, AdamW, 40 epochs (about 6 minutes for PSPNet on 2 idle cores), faster BatchNorm statistics.
+# 120 images 320x240) at 128x160, AdamW, 40 epochs, faster BatchNorm statistics.
+# The head keeps the paper's widths here too (BiSeNetV2 whole, C_t 1024, four booster heads in training):
+# 2.71 GFLOPs per 128x160 forward against 1.94 for the earlier P5-based head (docs/segmentation.md).
 #   vloc-train experiment=yolov5s_bisenetv2_cpu
 defaults:
   - override /task: segment

@@ -1,6 +1,7 @@
 # @package _global_
 # Seed 003 Table II row yolov5s_deeplabv3p sized for a 2-core CPU: synthetic segmentation set (small,
-# 120 images 320x240) at 128x160, AdamW, 40 epochs (about 6 minutes for PSPNet on 2 idle cores), faster BatchNorm statistics.
+# 120 images 320x240) at 128x160, AdamW, 40 epochs, faster BatchNorm statistics.
+# The head keeps the paper's widths here too (ASPP and decoder 256): 4.45 GFLOPs per 128x160 forward.
 #   vloc-train experiment=yolov5s_deeplabv3p_cpu
 defaults:
   - override /task: segment

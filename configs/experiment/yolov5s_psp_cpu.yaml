@@ -1,6 +1,8 @@
 # @package _global_
 # Seed 003 Table II row yolov5s_psp sized for a 2-core CPU: synthetic segmentation set (small,
-# 120 images 320x240) at 128x160, AdamW, 40 epochs (about 6 minutes for PSPNet on 2 idle cores), faster BatchNorm statistics.
+# 120 images 320x240) at 128x160, AdamW, 40 epochs, faster BatchNorm statistics.
+# The head keeps the paper's widths here too (3x3 conv 512 after the pyramid): 1.55 GFLOPs per 128x160 forward
+# against 0.98 with the earlier 128-wide head (docs/segmentation.md, "The heads against their papers").
 #   vloc-train experiment=yolov5s_psp_cpu
 defaults:
   - override /task: segment

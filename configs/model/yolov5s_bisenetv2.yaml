@@ -7,9 +7,10 @@
 #   bilateral guided aggregation, 128 channels -> segmentation head: 3x3 conv C_t -> dropout 0.1 -> 1x1;
 #   booster heads (3x3 conv 128 -> dropout 0.1 -> 1x1) on the stem, S3, S4 and S5 (before CE), training
 #     only, each cross-entropy weighted 1 as in the paper.
-# Where it differs from the paper: plain cross-entropy instead of OHEM for every head; C_t = 1024 and
-# booster width 128 are the public reproductions' choices (mmsegmentation, CoinCheung/BiSeNet), since the
-# paper leaves C_t a parameter.
+# Where it differs from the paper: plain cross-entropy instead of OHEM for every head. The paper makes the
+# heads' width C_t a parameter; C_t = 1024 is the value of both public reproductions (mmsegmentation,
+# CoinCheung/BiSeNet), booster width 128 that of CoinCheung/BiSeNet (one 3x3 conv per booster, as the paper's
+# Fig. 7 draws it). With det_classes > 0 the head shares only the input image with the Detect head's trunk.
 defaults:
   - yolov5s_psp
   - _self_
