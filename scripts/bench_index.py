@@ -5,6 +5,8 @@ Examples::
 
     # the default grid at 10k and 100k keyframes (random and surrogate embeddings, both query kinds)
     OMP_NUM_THREADS=1 nice -n 5 python scripts/bench_index.py --sizes 10000 100000 --out outputs/bench_index.json
+    # Markdown table of earlier runs
+    python scripts/bench_index.py --table outputs/bench_index.json
     # one 1M run, one backend, two build threads
     OMP_NUM_THREADS=1 nice -n 5 python scripts/bench_index.py --sizes 1000000 --backends faiss-hnsw \\
         --datasets surrogate --build-threads 2 --out outputs/bench_index_1m.json
@@ -277,7 +279,36 @@ def write(out_path: Path | None, header: dict, results: list) -> None:
         atomic_write_text(out_path, json.dumps({**header, "results": results}, indent=2) + "\n")
 
 
+def markdown_table(paths: list[Path]) -> str:
+    """One Markdown row per (data set, size, backend, parameters) of benchmark JSON files."""
+    lines = [
+        "| data | keyframes | backend | M / ef_search / reduce_dim | build s | index MB | RSS +MB "
+        "| revisit recall@1 | random recall@1 | mean ms | p50 ms | p95 ms | load avg |",
+        "| --- | ---: | --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for path in paths:
+        report = json.loads(Path(path).read_text())
+        for row in report["results"]:
+            parameters = row["parameters"]
+            settings = "-" if not parameters else f"{parameters['M']} / {parameters['ef_search']} / {parameters.get('reduce_dim', '-')}"
+            recall = row["recall_at_1"]
+            latency = row["latency"]
+            load = row.get("load_average", report.get("load_average_start"))
+            lines.append(
+                f"| {row['dataset']} | {row['keyframes']} | {row['backend']} | {settings} | {row['build_s']:.1f} "
+                f"| {row['index_bytes'] / 2**20:.0f} | {row['rss_delta_bytes'] / 2**20:.0f} "
+                f"| {recall.get('revisit', float('nan')):.3f} | {recall.get('random', float('nan')):.3f} "
+                f"| {latency['mean_ms']:.3f} | {latency['p50_ms']:.3f} | {latency['p95_ms']:.3f} | {load[0] if load else '-'} |"
+            )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--table"]:  # bench_index.py --table A.json [B.json ...]: Markdown of earlier runs
+        print(markdown_table([Path(path) for path in argv[1:]]))
+        return 0
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[10000, 100000])
     parser.add_argument("--datasets", nargs="+", choices=("random", "surrogate"), default=["random", "surrogate"])
@@ -302,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     header = {
-        "command": " ".join([os.path.basename(sys.argv[0]), *(argv if argv is not None else sys.argv[1:])]),
+        "command": " ".join([os.path.basename(sys.argv[0]), *argv]),
         "machine": machine_info(),
         "load_average_start": load_average(),
         "settings": {key: (str(value) if isinstance(value, Path) else value) for key, value in vars(args).items()},

@@ -50,7 +50,7 @@ APPROXIMATE_KINDS = ("hnsw", "faiss-hnsw", "faiss-pca-hnsw")
 INDEX_EXTRA = "pip install vloc-runtime[index]"
 
 # HNSW defaults: chosen with scripts/bench_index.py (docs/keyframe_map.md has the table).
-HNSW_M = 16
+HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 64
 
