@@ -79,8 +79,9 @@ def test_homography_odometry_on_a_synthetic_loop_has_bounded_ate(flight) -> None
 
     Why: every step is measured to ~1-2 cm (per-step translation error is checked below at
     <= 5 cm), the scale comes from the exact altitude and the orientation from a planar
-    homography, so the 47 errors add up to a few centimetres; the paper-size flights measure
-    ATE 0.4-1.9 cm (docs/odometry.md). A wrong decomposition or scale gives metres.
+    homography, so the 47 errors add up to a few centimetres: measured here 2.1 cm ATE and
+    7.1 cm at the end (OpenCV 5.1), the 640 x 480 flights 0.5-1.9 cm ATE (docs/odometry.md).
+    A wrong decomposition or scale gives metres.
     """
     camera, frames, truth = flight
     _, steps = run_frames(camera, frames, truth)
@@ -100,7 +101,7 @@ def test_homography_odometry_on_a_synthetic_loop_has_bounded_ate(flight) -> None
 
 
 def test_essential_odometry_on_a_synthetic_loop_stays_on_the_loop(flight) -> None:
-    """The essential-matrix path: a planar scene is near-degenerate for it, so the bound is looser (ATE <= 30 cm)."""
+    """The essential-matrix path: a planar scene is critical for it, so the bound is looser (ATE <= 30 cm; measured 16 cm)."""
     camera, frames, truth = flight
     _, steps = run_frames(camera, frames, truth, OdometryConfig(method="essential"))
     assert sum(s.status == "ok" for s in steps) >= len(frames) - 3
