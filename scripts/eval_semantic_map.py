@@ -9,9 +9,10 @@ Sequences: a segmentation-preset split (``images/<split>``, ``depth/<split>``, `
 Maps are built with the runtime's mapper (same code as the command) over the sequence, from
 ground-truth masks and, with ``--model``, from the model's predicted masks (run once, cached
 as PNGs under OUT/predicted_masks), each with three pose sources: the ground-truth poses,
-noisy poses (a seeded random walk in the camera frame: every frame multiplies the previous
-error by exp of a rotation vector drawn N(0, rot^2) per axis and adds a translation drawn
-N(0, trans^2) per axis; default 2 cm / 0.5 deg), and with ``--vo`` the runtime's visual
+noisy poses (seeded, in the camera frame: a rotation exp(w), w drawn N(0, rot^2) per axis, and a
+translation drawn N(0, trans^2) per axis, default 2 cm / 0.5 deg; on a flight pass a random
+walk, each frame's error composed onto the previous one's; on a split of unrelated views a
+fresh error per frame, ``--noise-model``), and with ``--vo`` the runtime's visual
 odometry (``vloc_runtime.odometry``: started at the first true pose, metric scale from the
 first true altitude, no alignment afterwards).
 
@@ -158,8 +159,13 @@ def _rotation(vector: np.ndarray) -> np.ndarray:
     return cv2.Rodrigues(np.asarray(vector, dtype=np.float64).reshape(3, 1))[0]
 
 
-def noisy_poses(poses: np.ndarray, translation_m: float, rotation_deg: float, seed: int) -> np.ndarray:
-    """Random-walk pose noise in the camera frame: E_k = E_{k-1} dE_k, noisy_k = true_k E_k (seeded)."""
+def noisy_poses(poses: np.ndarray, translation_m: float, rotation_deg: float, seed: int, walk: bool = True) -> np.ndarray:
+    """Pose noise in the camera frame, seeded: noisy_k = true_k E_k.
+
+    ``walk``: E_k = E_{k-1} dE_k (drift, for a flight's consecutive frames); otherwise E_k = dE_k
+    (independent, for unrelated views). dE: rotation exp(w), w ~ N(0, rotation^2) per axis, and a
+    translation ~ N(0, translation^2) per axis.
+    """
     rng = np.random.default_rng(seed)
     error = np.eye(4)
     noisy = np.empty_like(poses)
@@ -167,7 +173,7 @@ def noisy_poses(poses: np.ndarray, translation_m: float, rotation_deg: float, se
         step = np.eye(4)
         step[:3, :3] = _rotation(rng.normal(0.0, math.radians(rotation_deg), 3))
         step[:3, 3] = rng.normal(0.0, translation_m, 3)
-        error = error @ step
+        error = error @ step if walk else step
         noisy[index] = pose @ error
     return noisy
 
@@ -317,6 +323,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--noise-translation", type=float, default=NOISE_TRANSLATION_M, help="random walk, m per frame per axis")
     parser.add_argument("--noise-rotation", type=float, default=NOISE_ROTATION_DEG, help="random walk, degrees per frame per axis")
     parser.add_argument("--noise-seed", type=int, default=0)
+    parser.add_argument("--noise-model", choices=("auto", "walk", "independent"), default="auto",
+                        help="walk: errors accumulate frame to frame; independent: a fresh error per frame "
+                             "(auto: walk for flight passes, independent for a split's unrelated views)")
     parser.add_argument("--vo", action="store_true", help="also map with vloc_runtime.odometry poses (flight passes)")
     parser.add_argument("--sky-depth-min", type=float, default=5.0, help="Fig. 4: simulated sky depth lower bound, metres")
     parser.add_argument("--frames", type=int, default=None, help="use only the first N frames")
@@ -345,9 +354,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{sequence.name}: {len(frames)} frames, world {'with' if getattr(world, 'structures', None) is not None else 'without'} "
           "3-D structures", file=sys.stderr)
 
+    walk = sequence.sequential if args.noise_model == "auto" else args.noise_model == "walk"
+    noise_name = f"noisy ({args.noise_translation * 100:g} cm, {args.noise_rotation:g} deg {'walk' if walk else 'per frame'})"
     pose_sources = {"ground truth": true_poses,
-                    f"noisy ({args.noise_translation * 100:g} cm, {args.noise_rotation:g} deg walk)":
-                        noisy_poses(true_poses, args.noise_translation, args.noise_rotation, args.noise_seed)}
+                    noise_name: noisy_poses(true_poses, args.noise_translation, args.noise_rotation, args.noise_seed, walk)}
     vo_report = None
     if args.vo:
         if not sequence.sequential:
@@ -395,7 +405,8 @@ def run(args: argparse.Namespace) -> int:
         "truth_surface_voxels": int(len(truth_keys)), "reference_pixels": reference_mapper.statistics.as_dict(),
         "settings": {"voxel_size_m": args.voxel_size, "max_depth_m": args.max_depth,
                      "excluded_classes": [names[i] for i in sorted(classes.excluded)],
-                     "noise": {"model": "random walk in the camera frame", "translation_m_per_axis": args.noise_translation,
+                     "noise": {"model": f"{'random walk' if walk else 'independent per frame'} in the camera frame",
+                               "translation_m_per_axis": args.noise_translation,
                                "rotation_deg_per_axis": args.noise_rotation, "seed": args.noise_seed},
                      "world_structures": bool(getattr(world, "structures", None) is not None) if world is not None else None,
                      "truth": "vloc_train.data.synth.structures.surface_distance" if world is not None else None},
