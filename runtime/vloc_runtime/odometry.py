@@ -108,10 +108,10 @@ class OdometryConfig:
     ransac_threshold_px: float = 1.0
     ransac_confidence: float = 0.999
     ransac_max_iterations: int = 2000
-    max_normal_angle_deg: float = 30.0  # homography: the plane's normal may differ this much from the expected ground
+    max_normal_angle_deg: float = 30.0  # the measured plane normal (H or triangulated) vs the expected ground
     recover_with_features: bool = True  # when KLT keeps fewer than min_tracks, match ORB against the reference
     recovery_features: int = 1500
-    cheirality_ratio: float = 0.9  # essential: re-solve when fewer RANSAC inliers than this lie in front of both cameras
+    cheirality_ratio: float = 0.9  # essential: share of the RANSAC inliers a candidate must put in front of both cameras
     essential_resamples: int = 20
 
     def __post_init__(self) -> None:
