@@ -136,3 +136,21 @@ def test_multirun_writes_one_directory_per_job(tmp_path: Path) -> None:
     assert re.fullmatch(r"\d{4}-\d{2}-\d{2}/\d{2}-\d{2}-\d{2}", f"{jobs[0].parent.parent.name}/{jobs[0].parent.name}")
     seeds = [json.loads((job / "metrics.json").read_text())["seed"] for job in jobs]
     assert seeds == [1, 2]
+
+
+def test_mlflow_logger_writes_a_local_sqlite_store(tmp_path: Path) -> None:
+    """logger=mlflow: a debug run logs into <run>/mlflow.db, read back with MLflow's own client (no server)."""
+    mlflow = pytest.importorskip("mlflow")
+    code, out, err = inprocess(train_cli.main, [*TINY, "debug=limit", "logger=mlflow", "seed=3"], tmp_path)
+    assert code == 0, out[-3000:] + err[-3000:]
+    (run_dir,) = sorted((tmp_path / "outputs" / "siamese" / "default_debug_limit").iterdir())
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    client = mlflow.tracking.MlflowClient(tracking_uri=f"sqlite:///{run_dir / 'mlflow.db'}")
+    experiment = client.get_experiment_by_name("default_debug_limit")
+    (logged,) = client.search_runs([experiment.experiment_id])
+    assert logged.data.tags["seed"] == "3"
+    # The last validation is the re-validation of best.ckpt, whose figures metrics.json records.
+    history = client.get_metric_history(logged.info.run_id, "val/auc_roc")
+    assert len(history) >= 2  # every epoch's validation, then the best checkpoint's
+    assert history[-1].value == pytest.approx(metrics["val/auc_roc"], abs=1e-6)
+    assert client.get_metric_history(logged.info.run_id, "train/loss")
