@@ -61,7 +61,9 @@ class LoopConstraint:
 class GraphNoise:
     """Standard deviations of the pose-graph factors (metres and degrees, per axis)."""
 
-    odometry_m: float = 0.03
+    # 10 % of the flights' 0.5 m step: loose enough that a VO with a scale error of that size
+    # does not hold the online estimate away from the loops (docs/localization.md).
+    odometry_m: float = 0.05
     odometry_deg: float = 1.0
     degenerate_m: float = 1.0
     degenerate_deg: float = 30.0
