@@ -564,8 +564,8 @@ def load_index(kind: str, path: str | os.PathLike, dim: int, distance: str, **pa
 
 
 def preferred_approximate_kind() -> str | None:
-    """The approximate backend ``auto`` picks: FAISS first (faster builds and queries at the same recall in
-    scripts/bench_index.py, docs/keyframe_map.md), then hnswlib."""
+    """The approximate backend ``auto`` picks: FAISS first (higher recall on structured embeddings at similar
+    latency in scripts/bench_index.py, docs/keyframe_map.md), then hnswlib."""
     if installed("faiss"):
         return "faiss-hnsw"
     if installed("hnswlib"):
