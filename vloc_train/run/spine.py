@@ -23,11 +23,20 @@ log = logging.getLogger(__name__)
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 
 
-def _chosen_option(group: str, default: str) -> str:
-    """``${vloc_choice:experiment,default}``: the option chosen for a config group (Hydra's runtime.choices)."""
+def _chosen_option(group: str, default: str, *, _root_: DictConfig | None = None) -> str:
+    """``${vloc_choice:experiment,default}``: the option chosen for a config group (Hydra's runtime.choices).
+
+    Read from the config's own ``hydra`` node while it has one (the sweeper and launcher configs
+    resolve before any job, when HydraConfig is not set yet), else from the running job's HydraConfig.
+    """
     from hydra.core.hydra_config import HydraConfig
 
-    chosen = HydraConfig.get().runtime.choices.get(group) if HydraConfig.initialized() else None
+    choices = None
+    if isinstance(_root_, DictConfig) and "hydra" in _root_:
+        choices = OmegaConf.select(_root_, "hydra.runtime.choices", default=None)
+    if choices is None and HydraConfig.initialized():
+        choices = HydraConfig.get().runtime.choices
+    chosen = choices.get(group) if choices is not None else None
     return str(chosen) if chosen not in (None, "None", "null") else default
 
 
