@@ -230,13 +230,14 @@ def test_flight_passes_and_poses(tiny, tmp_path):
 def test_objects_revisits_static_and_dynamic(tiny, tmp_path):
     out = generate("objects", tmp_path / "o", seed=0)
     spec = yaml.safe_load((out / "dataset.yaml").read_text())
-    assert set(spec["static_classes"]) == {"car", "bench", "tree"}
-    assert set(spec["dynamic_classes"]) == {"person", "animal"}
+    # The object scene (docs/object_loops.md) adds 11 static and 2 dynamic kinds to the world's own.
+    assert {"car", "bench", "tree"} <= set(spec["static_classes"]) and len(spec["static_classes"]) == 14
+    assert {"person", "animal"} <= set(spec["dynamic_classes"]) and len(spec["dynamic_classes"]) == 4
     rows = _rows(out / "visits.csv")
     assert len(rows) == 6 and {r["place_id"] for r in rows} == {"0", "1", "2"}
     assert len(read_tum(out / "poses.txt")) == 6
     for row in rows:
-        label = out / "labels" / (Path(row["image"]).stem + ".txt")
+        label = out / "labels" / row["split"] / (Path(row["image"]).stem + ".txt")
         assert label.is_file()
     assert vloc_data(["validate", str(out / "dataset.yaml")]) == 0
 

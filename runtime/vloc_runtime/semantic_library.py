@@ -89,6 +89,22 @@ class SemanticLibrary:
             )
 
 
+def library_mapping(value: SemanticLibrary | Mapping[str, Any] | None) -> dict[str, Any] | None:
+    """A library as a plain mapping (what a checkpoint's hparams can hold), checked; None stays None.
+
+    Accepts a :class:`SemanticLibrary` (what Hydra instantiates from ``configs/library/``) or a
+    mapping with its fields (a ``_target_`` key, as in the config files, is dropped).
+    """
+    if value is None:
+        return None
+    if isinstance(value, SemanticLibrary):
+        return value.to_mapping()
+    if not isinstance(value, Mapping):
+        raise InputError(f"semantic library: expected a SemanticLibrary or a mapping, got {type(value).__name__}")
+    fields = {str(key): item for key, item in dict(value).items() if not str(key).startswith("_")}
+    return SemanticLibrary.from_mapping(fields).to_mapping()
+
+
 def read_library(path: str | Path) -> SemanticLibrary:
     """A library from a YAML (the Hydra config group's file) or JSON file."""
     path = Path(path)

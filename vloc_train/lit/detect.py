@@ -26,11 +26,14 @@ import json
 import logging
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 from vloc_runtime.detection import LetterboxInfo, unletterbox_boxes
+from vloc_runtime.semantic_library import METADATA_KEY as SEMANTIC_LIBRARY_KEY
+from vloc_runtime.semantic_library import SemanticLibrary, library_mapping
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.data.detection_datamodule import round_image_size
@@ -96,8 +99,12 @@ class DetectionModule(VlocModule):
         optimizer: str = "sgd",
         architecture: str = "yolov8",
         obj_gain: float = 1.0,
+        semantic_library: Any = None,
     ):
         super().__init__()
+        # A semantic library (seed 001: the classes that may describe a place) travels in the export's
+        # metadata as JSON (key semantic_library); given as a SemanticLibrary, a mapping or None.
+        semantic_library = library_mapping(semantic_library)
         self.save_hyperparameters()
         # Same rule as the datamodule: round up to a multiple of the largest stride, with a warning.
         self.hparams.imgsz = round_image_size(imgsz)
@@ -299,6 +306,8 @@ class DetectionModule(VlocModule):
             "letterbox": "centred, aspect kept, pad 114",
             "letterbox_pad": "114",
             "architecture": json.dumps(describe_architecture(hp.get("architecture", "yolov8"), hp.scale, hp.head, hp.structure, hp.trim_heads, hp.reg_max, hp.box_loss)),
+            **({SEMANTIC_LIBRARY_KEY: SemanticLibrary.from_mapping(hp.semantic_library).to_json()}
+               if hp.get("semantic_library") else {}),
         }
 
     def tensorboard_samples(self, batch) -> dict[str, torch.Tensor]:

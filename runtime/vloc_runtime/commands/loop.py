@@ -22,8 +22,29 @@ localise a second flight over the same ground, give the first one as ``--databas
 ``rank`` counts from 1; ``loop`` is 1 where that keyframe's distance is within the
 threshold. A frame with no searchable keyframe yet gets one row with rank 0, keyframe -1.
 
+``--method objects`` (seed 001) detects loops from objects instead: ``--model`` is a detector
+(vloc-export of a detection run) whose ONNX metadata carries its semantic library (or give
+``--library configs/library/<name>.yaml``); only confident objects of the library's static
+classes describe a frame, a frame matches the key historical frames of the same class-count
+signature by the mean IoU of same-class boxes, a loop when above ``--threshold`` (default 0.8),
+otherwise it becomes a key frame (``docs/object_loops.md``). ``--tolerance 1`` and ``--align``
+are the extensions. ``--labels DIR`` (with ``--names dataset.yaml``) takes the boxes from YOLO
+label files instead of a detector (oracle boxes). ``--method fused`` adds a Siamese model
+(``--siamese-model``): each frame's best earlier frame by the weighted mean of the object and the
+Siamese similarity (``--object-weight``, default 0.5), a loop when above ``--threshold`` (default
+0.5). These two write ``--out DIR/loops.csv``:
+
+    frame,image,loop,matched_frame,matched_image,similarity,signature,objects,keyframe
+
+and, with ``--truth loop_truth.csv`` (image,reference,footprint_iou,loop as written by
+``vloc-data generate objects``), ``DIR/pr_curve.png`` and ``DIR/metrics.json`` (precision and
+recall at the threshold, max recall at 100 % precision, PR-AUC; every earlier frame a candidate).
+
 Examples::
 
+    vloc-runtime loop --method objects --model objects_yolov8n_cpu.onnx \\
+        --images datasets/objects_small/images/test --truth datasets/objects_small/loop_truth/test.csv --out loops/
+    vloc-runtime loop --method fused --model detector.onnx --siamese-model siamese.onnx --images seq/ --out fused/
     vloc-runtime loop --model m.onnx --images flight_small/loop/localization/images \\
         --database flight_small/loop/learning/images --out loops.csv
     vloc-runtime loop --model m.onnx --images queries/ --database map/ --top-k 5 --out top5.csv
@@ -71,7 +92,10 @@ class _Progress:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.description = __doc__
-    parser.add_argument("--model", required=True, type=Path, help="exported Siamese branch (vloc-export of a siamese run)")
+    parser.add_argument("--method", choices=("siamese", "objects", "fused"), default="siamese",
+                        help="siamese embeddings (default), objects (seed 001's mean-IoU rule) or fused (both)")
+    parser.add_argument("--model", type=Path, default=None,
+                        help="exported Siamese branch (--method siamese) or detector (objects, fused)")
     parser.add_argument("--images", required=True, type=Path, help="folder of frames, processed in sorted file-name order")
     parser.add_argument("--out", type=Path, default=None, help="CSV to write (default: stdout)")
     parser.add_argument("--database", type=Path, default=None, help="folder of map images to match against instead of earlier frames")
@@ -82,6 +106,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--top-k", type=int, default=None, metavar="K", help="write the K best keyframes per frame, one row each (exact scan)")
     parser.add_argument("--batch-size", type=int, default=32, help="--top-k: images per onnxruntime call (default 32)")
     parser.add_argument("--quiet", action="store_true", help="no progress output on stderr")
+    objects = parser.add_argument_group("--method objects / fused")
+    objects.add_argument("--library", type=Path, default=None, help="semantic library YAML/JSON (default: the detector's metadata)")
+    objects.add_argument("--labels", type=Path, default=None, help="YOLO label folder: oracle boxes instead of a detector")
+    objects.add_argument("--names", type=Path, default=None, help="--labels: dataset.yaml giving the class names")
+    objects.add_argument("--tolerance", type=int, default=0, help="compare signatures up to this many objects apart (default 0)")
+    objects.add_argument("--align", action="store_true", help="align the boxes by a homography of their centres before the IoU")
+    objects.add_argument("--siamese-model", type=Path, default=None, help="--method fused: exported Siamese branch")
+    objects.add_argument("--object-weight", type=float, default=0.5, help="--method fused: weight of the object similarity")
+    objects.add_argument("--truth", type=Path, default=None, help="loop truth CSV: writes pr_curve.png and metrics.json")
 
 
 def describe_matching(args: argparse.Namespace, frames: int, map_images: int | None) -> str:
@@ -95,6 +128,10 @@ def describe_matching(args: argparse.Namespace, frames: int, map_images: int | N
 def run(args: argparse.Namespace) -> int:
     from vloc_runtime.embedding import SiameseEmbedder
 
+    if args.method != "siamese":
+        return _object_loops(args)
+    if args.model is None:
+        raise CommandError("--method siamese needs --model (an exported Siamese branch)")
     if args.top_k is not None and args.top_k < 1:
         raise CommandError(f"--top-k must be at least 1, got {args.top_k}")
     embedder = SiameseEmbedder(args.model)
@@ -194,3 +231,106 @@ def _top_k_matches(args, embedder, frames: list[Path], map_images: list[Path] | 
             distance = float(distances[position])
             writer.writerow([frame, str(path), rank, keyframe, key_names[keyframe], f"{distance:.6g}", int(distance <= threshold), matched_against])
     return buffer.getvalue(), loops
+
+
+def _object_loops(args: argparse.Namespace) -> int:
+    """--method objects / fused: rows per frame in DIR/loops.csv, PR curve and metrics with --truth."""
+    import json
+
+    from vloc_runtime import object_loop_pipeline as P
+    from vloc_runtime.object_loop import ObjectLoopDetector, signature
+
+    if args.out is None:
+        raise CommandError(f"--method {args.method} writes a folder: give --out DIR")
+    if (args.model is None) == (args.labels is None):
+        raise CommandError(f"--method {args.method} needs exactly one of --model (a detector) and --labels (oracle boxes)")
+    if args.method == "fused" and args.siamese_model is None:
+        raise CommandError("--method fused needs --siamese-model (an exported Siamese branch)")
+    frames = list_images(args.images)
+    objects, library = _frame_objects(args, frames)
+    places = P.library_objects(objects, library)
+    threshold = args.threshold if args.threshold is not None else (0.8 if args.method == "objects" else 0.5)
+    candidates = lambda query: np.arange(query)  # noqa: E731 (every earlier frame)
+    score = P.object_scores(places, args.tolerance, args.align)
+    if args.method == "fused":
+        from vloc_runtime.commands.embed import embed_images
+        from vloc_runtime.embedding import SiameseEmbedder, embedding_distance
+
+        embedder = SiameseEmbedder(args.siamese_model)
+        embeddings = embed_images(embedder, frames, args.batch_size, "siamese", not args.quiet)
+        siamese = P.siamese_scores(embeddings, lambda q, k: embedding_distance(q, k, embedder.distance),
+                                   embedder.distance_threshold if math.isfinite(embedder.distance_threshold) else 1.0)
+        score = P.fused_scores(score, siamese, args.object_weight)
+    best = P.best_matches(range(len(frames)), candidates, score)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(("frame", "image", "loop", "matched_frame", "matched_image", "similarity", "signature", "objects", "keyframe"))
+    loops = 0
+    if args.method == "objects":
+        detector = ObjectLoopDetector(library, threshold, args.tolerance, args.align)
+        for frame, (path, detections) in enumerate(zip(frames, objects)):
+            result = detector.process(frame, detections)
+            loops += int(result.is_loop)
+            writer.writerow([frame, str(path), int(result.is_loop), result.matched_frame,
+                             str(frames[result.matched_frame]) if result.matched_frame >= 0 else "",
+                             f"{result.similarity:.6g}" if result.matched_frame >= 0 else "", result.signature,
+                             len(places[frame]), int(result.became_keyframe)])
+    else:
+        for frame, (path, match) in enumerate(zip(frames, best)):
+            is_loop = match.match >= 0 and match.score > threshold
+            loops += int(is_loop)
+            writer.writerow([frame, str(path), int(is_loop), match.match, str(frames[match.match]) if match.match >= 0 else "",
+                             f"{match.score:.6g}" if match.match >= 0 else "", signature(places[frame]),
+                             len(places[frame]), int(not is_loop)])
+    args.out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out / "loops.csv", buffer.getvalue())
+    if args.truth is not None:
+        truth = P.read_loop_truth(args.truth)
+        names = [path.name for path in frames]
+        scores, right, _, positives = P.judge(best, lambda q, m: truth.is_loop(names[q], names[m]),
+                                              lambda q: any(truth.is_loop(names[q], names[j]) for j in range(q)))
+        metrics = P.loop_metrics(scores, right, positives, threshold)
+        _, precision, recall = P.pr_curve(scores, right, positives)
+        P.draw_pr_curves({args.method: (recall, precision)}, args.out / "pr_curve.png", f"vloc-runtime loop --method {args.method}")
+        atomic_write_text(args.out / "metrics.json", json.dumps({"method": args.method, "library": library.name,
+                                                                 "tolerance": args.tolerance, "align": args.align,
+                                                                 **metrics.as_dict()}, indent=2) + "\n")
+    if not args.quiet:
+        print(f"{len(frames)} frames, {loops} loop closures (threshold {threshold:.4g}) -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def _frame_objects(args: argparse.Namespace, frames: list[Path]):
+    """Each frame's objects (detector or oracle labels) and the semantic library to judge them by."""
+    from vloc_runtime import object_loop_pipeline as P
+    from vloc_runtime.semantic_library import read_library
+
+    if args.labels is not None:
+        if args.names is None or args.library is None:
+            raise CommandError("--labels needs --names (a dataset.yaml with the class names) and --library")
+        import yaml
+
+        spec = yaml.safe_load(args.names.read_text()) if args.names.is_file() else None
+        if not isinstance(spec, dict) or "names" not in spec:
+            raise FormatError(args.names, "expected a dataset YAML with 'names'")
+        names = list(spec["names"].values()) if isinstance(spec["names"], dict) else list(spec["names"])
+        library = read_library(args.library)
+        library.check_classes(names, str(args.names))
+        objects = []
+        for path in frames:
+            height, width = read_frame(path).shape[:2]
+            objects.append(P.read_label_objects(args.labels / f"{path.stem}.txt", names, width, height))
+        return objects, library
+    from vloc_runtime.detection import Detector
+    from vloc_runtime.model import load_onnx
+
+    detector = Detector(load_onnx(args.model, "detect"))
+    library = read_library(args.library) if args.library is not None else P.library_of_model(detector.model)
+    library.check_classes(detector.names, str(args.model))
+    detector.conf_threshold = min(detector.conf_threshold, library.confidence_threshold)
+    progress = _Progress(len(frames), "detect", not args.quiet)
+    objects = []
+    for index, path in enumerate(frames):
+        objects.append(P.detected_objects(detector(read_frame(path))))
+        progress.update(index + 1)
+    return objects, library

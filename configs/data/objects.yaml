@@ -1,0 +1,29 @@
+# The synthetic object-loop set (seed 001): YOLO boxes of 18 classes (14 static, 4 dynamic; configs/library/synth_objects.yaml),
+# places split 7:1:2 into images/{train,val,test}. Rendered into datasets/objects_small on first use
+# (vloc-data generate objects --out ...). Layout and loop truth: docs/object_loops.md.
+defaults:
+  - /augment@_global_.augment: detect
+  - _self_
+_target_: vloc_train.data.detection_datamodule.DetectionDataModule
+dataset_yaml: ${paths.data_dir}/objects_small/dataset.yaml
+imgsz: 640
+batch_size: 8
+eval_batch_size: 16
+num_workers: 2
+mosaic: ${augment.mosaic}
+close_mosaic: 10
+random_scale: ${augment.random_scale}
+translate: ${augment.translate}
+hsv_h: ${augment.hsv_h}
+hsv_s: ${augment.hsv_s}
+hsv_v: ${augment.hsv_v}
+fliplr: ${augment.fliplr}
+flipud: ${augment.flipud}
+cache: false
+validate: true
+max_images: null
+seed: ${seed}
+generate_if_missing: true
+preset: objects
+generate_seed: 0
+generate_size: small
