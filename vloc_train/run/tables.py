@@ -163,14 +163,6 @@ def seed_summaries(
     return {name: row.summary() for name, row in gather_runs(paths, rows, script, merge_suffix).items()}
 
 
-def newest_metrics(
-    paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables", merge_suffix: str = "_cpu"
-) -> dict[str, dict]:
-    """Row name -> the newest metrics.json (by modification time) of the row, whatever its seed."""
-    rows_found = gather_runs(paths, rows, script, merge_suffix)
-    return {name: max(row.runs, key=lambda run: run["_mtime"]) for name, row in rows_found.items()}
-
-
 def stat_text(summary: dict[str, Any] | None, key: str, digits: int = 3, scale: float = 1.0, suffix: str = "", missing: str = "-") -> str:
     """A table cell: the row's mean (± std over seeds when there are several) of ``key``."""
     if not summary:
