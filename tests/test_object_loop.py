@@ -135,3 +135,13 @@ def test_library_round_trips_and_refuses_bad_fields(tmp_path):
         SemanticLibrary.from_mapping({"name": "x", "static": ["a"]})
     with pytest.raises(InputError, match="3 boxes, 2 class names"):
         FrameObjects(np.zeros((3, 4)), ("a", "b"), np.zeros(3))
+
+
+def test_alignment_never_fits_a_transform_its_pairs_pin_down():
+    """Two boxes of the same classes in another layout: a similarity would map them exactly, a translation cannot."""
+    a = place_objects(frame([("sofa", .2, .2, .1, .1), ("chair", .3, .3, .1, .1)]), LIBRARY)
+    b = place_objects(frame([("sofa", .5, .5, .1, .1), ("chair", .8, .2, .1, .1)]), LIBRARY)
+    assert object_similarity(a, b, align=True) < 0.2
+    one = place_objects(frame([("sofa", .2, .2, .1, .1)]), LIBRARY)
+    elsewhere = place_objects(frame([("sofa", .7, .6, .1, .1)]), LIBRARY)
+    assert object_similarity(one, elsewhere, align=True) == 0.0  # a single pair is not aligned at all

@@ -17,8 +17,10 @@ Options that go beyond the paper, each measured against it (``scripts/object_loo
 - ``tolerance=1``: signatures that differ by one object (one missed or one extra detection)
   are compared too; the unpaired object counts as IoU 0 in the mean.
 - ``align=True``: before the IoU, the key frame's boxes are mapped into the current frame by a
-  transform fitted to the paired box centres (homography with >= 4 pairs, similarity with 2-3,
-  translation with 1), so a small viewpoint change does not read as a different place.
+  transform fitted to the paired box centres, so a small viewpoint change does not read as a
+  different place. The transform is always over-determined by the pairs (homography with >= 5
+  pairs, similarity with 3-4, translation with 2, none with 1): one that the pairs pin down
+  exactly would map any layout onto any other and make every same-signature frame a match.
 - fusion with the Siamese distance: :func:`fused_similarity`.
 """
 
@@ -112,24 +114,36 @@ def _centre_pairs(a: FrameObjects, b: FrameObjects) -> list[tuple[int, int]]:
     return pairs
 
 
+def _similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Least-squares similarity (rotation, scale, translation) taking source points onto target points, 3x3."""
+    ms, mt = source.mean(axis=0), target.mean(axis=0)
+    s, t = source - ms, target - mt
+    norm = float((s * s).sum()) or 1.0
+    a = float((s * t).sum()) / norm
+    b = float((s[:, 0] * t[:, 1] - s[:, 1] * t[:, 0]).sum()) / norm
+    rotation = np.array([[a, -b], [b, a]])
+    shift = mt - rotation @ ms
+    return np.array([[a, -b, shift[0]], [b, a, shift[1]], [0.0, 0.0, 1.0]])
+
+
 def align_boxes(a: FrameObjects, b: FrameObjects) -> np.ndarray:
     """a's boxes mapped into b's image by a transform fitted to the paired box centres.
 
-    Homography (RANSAC, 4+ pairs), else a similarity (2-3 pairs), else a translation (1 pair).
-    Each warped box is the bounding box of its warped corners. With no pair, a's boxes unchanged.
+    The richest transform the pairs over-determine, fitted by least squares: homography (5+
+    pairs), else a similarity (3-4 pairs), else a translation (2 pairs). Each warped box is the bounding box of
+    its warped corners. With fewer than 2 pairs, a's boxes unchanged.
     """
     pairs = _centre_pairs(a, b)
-    if not pairs:
+    if len(pairs) < 2:
         return a.boxes.copy()
     source = _centres(a.boxes)[[i for i, _ in pairs]].astype(np.float32)
     target = _centres(b.boxes)[[j for _, j in pairs]].astype(np.float32)
     matrix = None
-    if len(pairs) >= 4:
-        matrix, _ = cv2.findHomography(source, target, cv2.RANSAC, 0.05 * float(np.ptp(target, axis=0).max() + 1.0))
-    if matrix is None and len(pairs) >= 2:
-        affine, _ = cv2.estimateAffinePartial2D(source, target)
-        if affine is not None:
-            matrix = np.vstack([affine, [0.0, 0.0, 1.0]])
+    # Least squares over all pairs (no RANSAC): a consensus subset could again pin the transform down exactly.
+    if len(pairs) >= 5:
+        matrix, _ = cv2.findHomography(source, target, 0)
+    if matrix is None and len(pairs) >= 3:
+        matrix = _similarity(source.astype(np.float64), target.astype(np.float64))
     if matrix is None:
         shift = (target - source).mean(axis=0)
         matrix = np.array([[1.0, 0.0, shift[0]], [0.0, 1.0, shift[1]], [0.0, 0.0, 1.0]])

@@ -6,8 +6,8 @@ manholes, statues, water tanks: 14 static classes) and four dynamic classes (per
 van, bicycle: people and animals wander, vans and bicycles park elsewhere or are gone on each
 visit). Places are picked around static objects and split by place into train/val/test (7:1:2).
 
-Each place is visited ``visits`` times. A visit changes the viewpoint (position 1.5 m, yaw 25
-degrees, altitude 1.5 m, tilt 5 degrees), the movers and the light:
+Each place is visited ``visits`` times. A visit changes the viewpoint (position 0.8 m, yaw 12
+degrees, altitude 0.8 m, tilt 3 degrees), the movers and the light:
 
 - visit 0: noon, clear (the map);
 - visit 1: noon, clear again (``lighting`` = ``same``);
@@ -66,14 +66,14 @@ from vloc_train.data.synth.presets._common import (
 )
 from vloc_train.data.synth.render import Render, render
 
-SETTINGS = {"small": {"places": 80, "visits": 3}, "paper": {"places": 400, "visits": 5}}
+SETTINGS = {"small": {"places": 100, "visits": 3}, "paper": {"places": 400, "visits": 5}}
 SPLITS = ("train", "val", "test")
 ALTITUDE_RANGE_M = (7.0, 12.0)
 TILT_RANGE_DEG = (65.0, 90.0)
-POSITION_JITTER_M = 1.5
-YAW_JITTER_DEG = 25.0
-ALTITUDE_JITTER_M = 1.5
-TILT_JITTER_DEG = 5.0
+POSITION_JITTER_M = 0.8
+YAW_JITTER_DEG = 12.0
+ALTITUDE_JITTER_M = 0.8
+TILT_JITTER_DEG = 3.0
 LOOP_FOOTPRINT_IOU = 0.4
 LISTED_FOOTPRINT_IOU = 0.1
 FOOTPRINT_RANGE_M = 60.0
