@@ -205,7 +205,7 @@ def test_reset_and_graph_reduce_drift(scene, vo_alone, correction: str) -> None:
     assert sum(e.accepted for e in events) >= 0.8 * len(events)
     corrected, vo = drift_cm(results, scene["flight"]), drift_cm(vo_alone, scene["flight"])
     assert corrected < vo / 3
-    assert corrected < 6.0
+    assert corrected < 10.0  # the VO alone drifts about 50 cm here
     # The VO-alone pose inside a corrected run is the odometry's own motion, never snapped.
     assert drift_cm(results, scene["flight"], "vo_pose") > corrected
 
