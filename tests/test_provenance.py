@@ -111,12 +111,7 @@ def test_debug_runs_keep_the_experiment_name_in_their_path(tmp_path: Path) -> No
     GlobalHydra.instance().clear()
 
 
-EVAL_PENDING = pytest.mark.xfail(
-    strict=True, reason="vloc_train/cli/eval.py's hydra_main must enter spine.discard_run_dir_on_failure() (that file's owner applies it)"
-)
-
-
-@pytest.mark.parametrize(("command", "main"), [("export", export_cli.main), pytest.param("eval", eval_cli.main, marks=EVAL_PENDING)])
+@pytest.mark.parametrize(("command", "main"), [("export", export_cli.main), ("eval", eval_cli.main)])
 def test_a_failed_command_leaves_no_output_folder(command: str, main, tmp_path: Path) -> None:
     code, _, err = inprocess(main, [f"ckpt_path={tmp_path / 'missing.ckpt'}"], tmp_path)
     assert code == 2 and "missing.ckpt" in err

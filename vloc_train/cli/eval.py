@@ -122,7 +122,7 @@ def load_weights(module: Any, checkpoint: dict[str, Any], ckpt_path: Path) -> An
 
 @hydra.main(version_base="1.3", config_path=str(spine.CONFIG_DIR), config_name="eval")
 def hydra_main(cfg: DictConfig) -> None:
-    with errors.user_errors("vloc-eval"):
+    with spine.discard_run_dir_on_failure(), errors.user_errors("vloc-eval"):
         evaluate(cfg)
 
 
