@@ -53,6 +53,9 @@ INDEX_EXTRA = "pip install vloc-runtime[index]"
 HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 100
 HNSW_EF_SEARCH = 64
+# hnswlib left some rows of structured (flight-like) embeddings unreachable at ef_construction 100
+# (revisit recall@1 0.89-0.96 at 10k whatever ef_search); 400 gave 1.000 (docs/keyframe_map.md).
+HNSWLIB_EF_CONSTRUCTION = 400
 
 PCA_CANDIDATES = 32  # rows of the reduced-space search re-ranked on the full vectors
 
@@ -454,7 +457,7 @@ class HnswlibIndex(VectorIndex):
         dim: int,
         distance: str = "euclidean",
         M: int = HNSW_M,  # noqa: N803 (the HNSW paper's name)
-        ef_construction: int = HNSW_EF_CONSTRUCTION,
+        ef_construction: int = HNSWLIB_EF_CONSTRUCTION,
         ef_search: int = HNSW_EF_SEARCH,
         threads: int = 1,
         capacity: int = 1024,
