@@ -1,5 +1,7 @@
 # The synthetic UAVLD-like marker set (seed 002): YOLO pose labels, 13 marker classes, split 7:1:2.
-# Rendered into datasets/markers_small on first use (vloc-data generate markers --out ...).
+# Rendered into datasets/markers_small on first use (vloc-data generate markers --out ...), but only
+# when dataset_yaml is generated_dir/dataset.yaml (datasets/<preset>_<size>): a YAML you name
+# (data.dataset_yaml=...) is never rendered, a missing one is an error.
 defaults:
   - /augment@_global_.augment: detect
   - _self_
@@ -30,3 +32,4 @@ generate_if_missing: true
 preset: markers
 generate_seed: 0
 generate_size: small
+generated_dir: ${paths.data_dir}/${.preset}_${.generate_size}

@@ -27,3 +27,4 @@ generate_if_missing: true
 preset: objects
 generate_seed: 0
 generate_size: small
+generated_dir: ${paths.data_dir}/${.preset}_${.generate_size}

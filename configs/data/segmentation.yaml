@@ -1,5 +1,7 @@
 # The synthetic world's segmentation set (masks, depth, object boxes, poses); rendered into
 # data_dir on first use. size small: 120 images 320x240; paper: 1000 images 640x480 (split 7:1:2).
+# Only generated_dir (datasets/<preset>_<size>) is rendered into: a data_dir you name is never
+# generated, a missing one is an error.
 defaults:
   - /augment@_global_.augment: segment
   - _self_
@@ -30,5 +32,6 @@ generate_if_missing: true
 preset: segmentation
 generate_seed: 0
 generate_size: small
+generated_dir: ${paths.data_dir}/${.preset}_${.generate_size}
 validate: true
 seed: ${seed}

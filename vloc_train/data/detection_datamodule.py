@@ -10,8 +10,10 @@ from this module's ``mosaic random_scale translate hsv_h hsv_s hsv_v fliplr flip
 and drawn from ``sample_rng(seed, epoch, index)``.
 
 A batch is ``(images (B, 3, S, S) float RGB 0-1, targets (M, 6) [image, cls, cx, cy, w, h]
-normalised to the network input, metas)``; each meta has the image path, its letterbox
-(to map predictions back to original pixels) and its original-pixel boxes.
+normalised to the network input, metas)``; each meta has the image path, its index in the
+split, its letterbox (to map predictions back to original pixels) and its original-pixel boxes.
+Under DDP the val/test loaders hand each image to exactly one rank
+(:func:`vloc_train.data.distributed.evaluation_sampler`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from vloc_runtime.formats import FormatError
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.data.augment import DetectAugment, sample_rng, yolo_boxes
+from vloc_train.data.distributed import evaluation_sampler
 from vloc_train.data.formats.yolo import read_yolo_dataset
 
 log = logging.getLogger(__name__)
@@ -120,11 +123,13 @@ class DetectionDataset(Dataset):
             padded, info = letterbox(image, (size, size))
             classes, boxes = yolo_boxes(self.labels[index], width, height)
             boxes_input = boxes * info.scale + np.array([info.pad_x, info.pad_y] * 2)
-            meta = {"path": str(self.images[index]), "letterbox": letterbox_tuple(info), "boxes_xyxy": boxes, "class_ids": classes}
+            meta = {"path": str(self.images[index]), "index": index, "letterbox": letterbox_tuple(info), "boxes_xyxy": boxes,
+                    "class_ids": classes}
             return self.to_sample(padded, classes, boxes_input, meta)
         rng = sample_rng(self.seed, int(self.state[1]), index)
         image, classes, boxes, _ = self.augment(index, len(self), self.load_labelled, size, rng, mosaic_on=bool(self.state[0]))
-        meta = {"path": str(self.images[index]), "letterbox": (1.0, 0.0, 0.0, size, size), "boxes_xyxy": boxes, "class_ids": classes}
+        meta = {"path": str(self.images[index]), "index": index, "letterbox": (1.0, 0.0, 0.0, size, size), "boxes_xyxy": boxes,
+                "class_ids": classes}
         return self.to_sample(image, classes, boxes, meta)
 
     def to_sample(self, image_bgr: np.ndarray, classes: np.ndarray, boxes_xyxy: np.ndarray, meta: dict):
@@ -155,7 +160,10 @@ class DetectionDataModule(L.LightningDataModule):
         cache: keep resized training images in RAM (shared by forked workers).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
         max_images: use only the first N images of each split (quick runs and tests).
-        generate_if_missing: render the synthetic world's ``preset`` into the YAML's folder first.
+        generate_if_missing / generated_dir: render the synthetic world's ``preset`` when the YAML is
+            missing, but only when the YAML is ``generated_dir/dataset.yaml``, the synthetic set's own
+            file (``data/markers.yaml``: ``datasets/<preset>_<generate_size>``). A YAML you name is never
+            rendered; a missing one is an error.
     """
 
     def __init__(
@@ -179,6 +187,7 @@ class DetectionDataModule(L.LightningDataModule):
         max_images: int | None = None,
         seed: int = 0,
         generate_if_missing: bool = False,
+        generated_dir: str | None = None,
         preset: str = "markers",
         generate_seed: int = 0,
         generate_size: str = "small",
@@ -209,17 +218,30 @@ class DetectionDataModule(L.LightningDataModule):
         ) if augment else None  # fmt: skip
         return DetectionDataset(images, labels, self.imgsz, augment=augmenter, cache=hp.cache and augment, seed=hp.seed)
 
+    def renders_synthetic_set(self) -> bool:
+        """Whether ``dataset_yaml`` is the synthetic set's own file, the only one ever generated."""
+        if not self.hparams.generate_if_missing or self.hparams.generated_dir is None:
+            return False
+        return Path(self.hparams.dataset_yaml).resolve() == (Path(self.hparams.generated_dir) / "dataset.yaml").resolve()
+
+    def prepare_data(self) -> None:
+        yaml_path = Path(self.hparams.dataset_yaml)
+        if yaml_path.exists() or not self.renders_synthetic_set():
+            return
+        from vloc_train.data.synth import generate
+
+        log.info("rendering the synthetic %s set into %s", self.hparams.preset, yaml_path.parent)
+        generate(self.hparams.preset, yaml_path.parent, seed=self.hparams.generate_seed, size=self.hparams.generate_size)
+
     def setup(self, stage: str | None = None) -> None:
         if self.datasets:
             return
         yaml_path = Path(self.hparams.dataset_yaml)
-        if not yaml_path.exists() and self.hparams.generate_if_missing:
-            from vloc_train.data.synth import generate
-
-            log.info("rendering the synthetic %s set into %s", self.hparams.preset, yaml_path.parent)
-            generate(self.hparams.preset, yaml_path.parent, seed=self.hparams.generate_seed, size=self.hparams.generate_size)
         if not yaml_path.exists():
-            raise CommandError(f"dataset YAML {yaml_path} not found; generate it with `vloc-data generate markers --out {yaml_path.parent}`")
+            self.prepare_data()  # setup() alone (vloc-eval, scripts) still renders the synthetic default
+        if not yaml_path.exists():
+            raise CommandError(f"dataset YAML {yaml_path} not found (a file you name is never generated; "
+                               f"`vloc-data generate {self.hparams.preset} --out {yaml_path.parent}` renders the synthetic set there)")
         if self.hparams.validate:
             from vloc_train.data.validate import require_valid
 
@@ -245,9 +267,11 @@ class DetectionDataModule(L.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         workers = self.hparams.num_workers
+        # Evaluation under DDP: each image on exactly one rank (no padding duplicates in the metrics).
+        sampler = None if shuffle else evaluation_sampler(self.datasets[split], split)
         return DataLoader(
             self.datasets[split], batch_size=self.hparams.batch_size if shuffle else (self.hparams.eval_batch_size or self.hparams.batch_size),
-            shuffle=shuffle, num_workers=workers, persistent_workers=workers > 0, collate_fn=collate_detection,
+            shuffle=shuffle, sampler=sampler, num_workers=workers, persistent_workers=workers > 0, collate_fn=collate_detection,
             generator=torch.Generator().manual_seed(self.hparams.seed) if shuffle else None, drop_last=False,
         )  # fmt: skip
 

@@ -28,6 +28,7 @@ from vloc_runtime.formats import FormatError
 from vloc_runtime.segmentation import prepare_segmentation_image
 
 from vloc_train.data.augment import SegmentAugment, sample_rng
+from vloc_train.data.distributed import evaluation_sampler
 from vloc_train.data.formats.masks import SegmentationDataset, read_mask, read_segmentation_dataset
 from vloc_train.data.formats.yolo import label_path_for, read_yolo_labels
 
@@ -106,7 +107,7 @@ class SegmentationSamples(Dataset):
         mask_tensor = (torch.from_numpy(mask.astype(np.int64)) if mask is not None
                        else torch.full(self.input_size, self.ignore_index, dtype=torch.int64))
         return {"image": tensor, "mask": mask_tensor, "boxes": torch.from_numpy(np.ascontiguousarray(boxes)),
-                "path": str(self.images[index])}
+                "path": str(self.images[index]), "index": index}
 
 
 def collate_segmentation(samples: list[dict]) -> dict:
@@ -116,6 +117,7 @@ def collate_segmentation(samples: list[dict]) -> dict:
         "mask": torch.stack([s["mask"] for s in samples]),
         "boxes": torch.cat(boxes, dim=0) if boxes else torch.zeros(0, 6),
         "path": [s["path"] for s in samples],
+        "index": torch.tensor([s["index"] for s in samples], dtype=torch.int64),
     }
 
 
@@ -133,7 +135,10 @@ class SegmentationDataModule(L.LightningDataModule):
         val_fraction / test_fraction: when the YAML defines only ``train`` (e.g. one CamVid split),
             carve val and test out of it, deterministically from ``split_seed``.
         max_images: cap per split (quick CPU runs); None = all.
-        generate_if_missing: render the synthetic ``preset`` into ``data_dir`` when it has no dataset.yaml.
+        generate_if_missing / generated_dir: render the synthetic ``preset`` when ``data_dir`` has no
+            dataset.yaml, but only when ``data_dir`` is ``generated_dir``, the synthetic set's own folder
+            (``data/segmentation.yaml``: ``datasets/<preset>_<generate_size>``). A folder you name is never
+            rendered into; a missing dataset is an error.
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
     """
 
@@ -141,7 +146,8 @@ class SegmentationDataModule(L.LightningDataModule):
                  batch_size: int = 8, eval_batch_size: int | None = None, num_workers: int = 0,
                  with_boxes: bool = True, with_masks: bool = True, augment: bool | dict = True, cache_images: bool = True,
                  val_fraction: float = 0.2, test_fraction: float = 0.2, split_seed: int = 0,
-                 max_images: int | None = None, generate_if_missing: bool = False, preset: str = "segmentation",
+                 max_images: int | None = None, generate_if_missing: bool = False, generated_dir: str | None = None,
+                 preset: str = "segmentation",
                  generate_seed: int = 0, generate_size: str = "small", validate: bool = True, seed: int = 0):
         super().__init__()
         self.save_hyperparameters()
@@ -168,13 +174,22 @@ class SegmentationDataModule(L.LightningDataModule):
     def _read(self) -> SegmentationDataset:
         if self.dataset is None:
             if not self.yaml_path.is_file():
-                raise FormatError(self.yaml_path, "dataset YAML not found (generate it with `vloc-data generate "
-                                                  "segmentation --out DIR` or convert CamVid with `vloc-data convert`)")
+                self.prepare_data()  # setup() or describe() alone (vloc-eval, scripts) still renders the synthetic default
+            if not self.yaml_path.is_file():
+                raise FormatError(self.yaml_path, f"dataset YAML not found (a folder you name is never generated; "
+                                                  f"`vloc-data generate {self.hparams.preset} --out {self.yaml_path.parent}` "
+                                                  f"renders the synthetic set there, `vloc-data convert` converts CamVid)")
             self.dataset = read_segmentation_dataset(self.yaml_path)
         return self.dataset
 
+    def renders_synthetic_set(self) -> bool:
+        """Whether ``data_dir`` is the synthetic set's own folder, the only one ever generated into."""
+        if not self.hparams.generate_if_missing or self.hparams.generated_dir is None:
+            return False
+        return self.yaml_path.resolve() == (Path(self.hparams.generated_dir) / "dataset.yaml").resolve()
+
     def prepare_data(self) -> None:
-        if self.yaml_path.is_file() or not self.hparams.generate_if_missing:
+        if self.yaml_path.is_file() or not self.renders_synthetic_set():
             return
         from vloc_train.data.synth import generate
 
@@ -228,7 +243,10 @@ class SegmentationDataModule(L.LightningDataModule):
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         batch = self.hparams.batch_size if shuffle else (self.hparams.eval_batch_size or self.hparams.batch_size)
         generator = torch.Generator().manual_seed(self.hparams.seed)
-        return DataLoader(self.samples[split], batch_size=batch, shuffle=shuffle, num_workers=self.hparams.num_workers,
+        # Evaluation under DDP: each image on exactly one rank, so the summed confusion matrix is exact.
+        sampler = None if shuffle else evaluation_sampler(self.samples[split], split)
+        return DataLoader(self.samples[split], batch_size=batch, shuffle=shuffle, sampler=sampler,
+                          num_workers=self.hparams.num_workers,
                           collate_fn=collate_segmentation, generator=generator,
                           # a lone last training sample breaks BatchNorm on PSPNet's 1x1 pooled map
                           drop_last=shuffle and len(self.samples[split]) % batch == 1,

@@ -85,6 +85,29 @@ class VlocModule(L.LightningModule):
             return {f"samples/{index}": image for index, image in enumerate(shown)}
         return {}
 
+    # ----------------------------------------------------------------- distributed evaluation
+    def gather_across_ranks(self, value: Any) -> list[Any]:
+        """Every rank's ``value`` (any picklable object), in rank order; ``[value]`` without DDP.
+
+        A collective: under DDP every rank must call it, also a rank that evaluated nothing.
+        Metrics are computed once from the gathered records, so every rank (checkpointing,
+        logging) and metrics.json see the numbers of the whole evaluation set, not one shard.
+        """
+        if not distributed():
+            return [value]
+        gathered: list[Any] = [None] * torch.distributed.get_world_size()
+        torch.distributed.all_gather_object(gathered, value)
+        return gathered
+
+    def sum_across_ranks(self, values: torch.Tensor) -> torch.Tensor:
+        """``values`` summed over the ranks (exact for integer counts such as confusion matrices)."""
+        if not distributed():
+            return values
+        # NCCL reduces device tensors only; gloo takes CPU ones, and the module's device is the right one for both.
+        summed = values.detach().to(self.device).clone()
+        torch.distributed.all_reduce(summed, op=torch.distributed.ReduceOp.SUM)
+        return summed.to(values.device)
+
     def parameter_count(self) -> int:
         """Parameters reported as ``params`` (the trainable network, unfused)."""
         return sum(parameter.numel() for parameter in self.parameters())
@@ -98,6 +121,11 @@ class VlocModule(L.LightningModule):
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         check_checkpoint_task(checkpoint, self.task, "<checkpoint>")
         self.vloc_config = checkpoint.get(CHECKPOINT_CONFIG_KEY) or self.vloc_config
+
+
+def distributed() -> bool:
+    """Whether this process is one of several in an initialised process group (DDP)."""
+    return torch.distributed.is_available() and torch.distributed.is_initialized() and torch.distributed.get_world_size() > 1
 
 
 def check_checkpoint_task(checkpoint: dict[str, Any], expected_task: str, path: str | Path) -> None:

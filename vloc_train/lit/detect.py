@@ -16,7 +16,9 @@ nominal batch of 64) and apply no minimum of 100 warmup iterations, which suits 
 CPU runs; the EMA of the weights is the spine's ``callbacks/ema`` (decay 0.9999, ramp
 2000 steps in the paper experiments). AMP comes from ``trainer=gpu`` (16-mixed).
 
-The monitor is ``val/map50_95`` (COCO's primary metric, task/detect.yaml).
+The monitor is ``val/map50_95`` (COCO's primary metric, task/detect.yaml). Under DDP every rank
+gathers all ranks' per-image boxes before scoring, so the metrics that are logged, monitored and
+written are those of the whole split (the datamodule's unpadded sampler gives each image to one rank).
 """
 
 from __future__ import annotations
@@ -123,7 +125,8 @@ class DetectionModule(VlocModule):
         self.class_names = list(class_names) if class_names else [str(i) for i in range(num_classes)]
         if len(self.class_names) != num_classes:
             raise CommandError(f"model.class_names has {len(self.class_names)} names but num_classes is {num_classes}")
-        self._eval_images: dict[str, tuple[list[ImageBoxes], list[ImageBoxes]]] = {}
+        # Per stage: (sample index, ground truth, predictions) of each image this rank evaluated.
+        self._eval_images: dict[str, list[tuple[Any, ImageBoxes, ImageBoxes]]] = {}
         self.results: dict[str, DetectionResult] = {}
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
@@ -238,15 +241,15 @@ class DetectionModule(VlocModule):
         images, targets, metas = batch
         raw = self.model(self._layout(images))
         total, _ = self.criterion(raw, targets)
-        self.log(f"{stage}/loss", total / images.shape[0], on_epoch=True, batch_size=images.shape[0])
+        self.log(f"{stage}/loss", total / images.shape[0], on_epoch=True, batch_size=images.shape[0], sync_dist=True)
         hp = self.hparams
         detections = postprocess_predictions(self.model.head.decode(raw).float(), hp.val_conf_threshold, hp.iou_threshold, hp.max_detections, hp.soft_nms, hp.soft_nms_sigma)
-        gts, preds = self._eval_images.setdefault(stage, ([], []))
+        records = self._eval_images.setdefault(stage, [])
         for found, meta in zip(detections, metas):
             info = LetterboxInfo(*meta["letterbox"])
             found = found.detach().cpu().numpy().astype(np.float64)
-            gts.append(ImageBoxes(meta["boxes_xyxy"], meta["class_ids"]))
-            preds.append(ImageBoxes(unletterbox_boxes(found[:, :4], info), found[:, 5].astype(np.int64), found[:, 4]))
+            records.append((meta.get("index", meta["path"]), ImageBoxes(meta["boxes_xyxy"], meta["class_ids"]),
+                            ImageBoxes(unletterbox_boxes(found[:, :4], info), found[:, 5].astype(np.int64), found[:, 4])))
 
     def validation_step(self, batch, batch_index: int) -> None:
         self._eval_step("val", batch)
@@ -255,16 +258,26 @@ class DetectionModule(VlocModule):
         self._eval_step("test", batch)
 
     def on_validation_epoch_start(self) -> None:
-        self._eval_images["val"] = ([], [])
+        self._eval_images["val"] = []
 
     def on_test_epoch_start(self) -> None:
-        self._eval_images["test"] = ([], [])
+        self._eval_images["test"] = []
+
+    def _gathered(self, stage: str) -> list[tuple[Any, ImageBoxes, ImageBoxes]]:
+        """Every rank's images in sample order, each once: the whole split, as one process sees it.
+
+        A sample met twice (a padding DistributedSampler repeats samples to even out the
+        shards) is kept once, so mAP equals the single-process figure either way.
+        """
+        records = [record for shard in self.gather_across_ranks(self._eval_images.pop(stage, [])) for record in shard]
+        unique = {key: (key, gt, pred) for key, gt, pred in reversed(records)}
+        return [unique[key] for key in sorted(unique)]
 
     def _finish(self, stage: str) -> None:
-        gts, preds = self._eval_images.get(stage, ([], []))
-        if not gts:
+        records = self._gathered(stage)  # collective: every rank calls it, also one that evaluated nothing
+        if not records:
             return
-        result = evaluate_detections(gts, preds, self.class_names)
+        result = evaluate_detections([gt for _, gt, _ in records], [pred for _, _, pred in records], self.class_names)
         self.results[stage] = result
         scalars = {"precision": result.precision, "recall": result.recall, "map50": result.map50, "map50_95": result.map50_95}
         self.final_metrics[stage] = {**scalars, "per_class": result.per_class}

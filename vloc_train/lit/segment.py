@@ -8,10 +8,14 @@ One module serves three modes, chosen by the class counts:
 - detection only (``seg_classes = 0``): the plain ``yolov5s`` / ``yolov5n`` rows.
 
 Validation and test report ``miou``, ``pixel_acc`` (+ ``iou_<class>``) for segmentation, and
-``precision``, ``recall``, ``map50``, ``map50_95`` for detection (mAP by pycocotools through
-torchmetrics; precision / recall at ``conf_threshold``, IoU 0.5). Segmentation scores are
-computed at the network resolution. The monitor is ``val/miou`` (``val/map50_95`` without a
-segmentation head).
+``precision``, ``recall``, ``map50``, ``map50_95`` for detection (COCO mAP by the project's
+:func:`vloc_train.metrics.detection.evaluate_detections`, which matches pycocotools; precision /
+recall at ``conf_threshold``, IoU 0.5). Segmentation scores are computed at the network
+resolution. The monitor is ``val/miou`` (``val/map50_95`` without a segmentation head).
+
+Under DDP the metrics are those of the whole split: the ranks' confusion matrices are summed
+(all_reduce) and their per-image detections gathered before anything is computed, logged or
+written; the datamodule's unpadded evaluation sampler gives each image to one rank.
 
 Class counts left ``null`` are taken from the datamodule's dataset at setup; counts that
 disagree with the dataset (e.g. a checkpoint trained on another set) are refused.
@@ -33,6 +37,7 @@ from vloc_runtime.formats import FormatError
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.segmentation import SegmentationLoss
 from vloc_train.losses.yolov5_detection import YoloV5DetectionLoss
+from vloc_train.metrics.detection import ImageBoxes, evaluate_detections
 from vloc_train.metrics.segmentation import SegmentationScores, default_palette, save_overlay_png
 from vloc_train.models.blocks import fuse_model
 from vloc_train.models.box_ops import batched_nms, box_iou, xywh_to_xyxy
@@ -161,6 +166,7 @@ class SegmentationModule(VlocModule):
         if seg_classes == 0:  # detection-only rows are judged by mAP
             self.monitor = "val/map50_95"
         self._scores: dict[str, SegmentationScores] = {}
+        self._seen: dict[str, set] = {}  # sample indices (or paths) scored per stage on this rank
         self._detections: dict[str, list] = {stage: [] for stage in STAGES}
         self._samples: dict[str, list] = {stage: [] for stage in STAGES}
         self.results: dict[str, dict] = {}
@@ -260,9 +266,10 @@ class SegmentationModule(VlocModule):
                 names = self.hparams.class_names or [str(i) for i in range(self.hparams.seg_classes)]
                 self._scores[stage] = SegmentationScores(int(self.hparams.seg_classes), self.hparams.ignore_index, names)
             self._scores[stage].update(prediction, batch["mask"])
+            self._seen.setdefault(stage, set()).update(batch["index"].tolist() if "index" in batch else batch["path"])
             loss = nn.functional.cross_entropy(outputs["seg"], batch["mask"],
                                                ignore_index=self.hparams.ignore_index if self.hparams.ignore_index is not None else -100)
-            self.log(f"{stage}/loss", loss, on_epoch=True, batch_size=batch["image"].shape[0])
+            self.log(f"{stage}/loss", loss, on_epoch=True, batch_size=batch["image"].shape[0], sync_dist=True)
             if len(self._samples[stage]) < OVERLAY_SAMPLES:
                 for image, pred, mask in zip(batch["image"], prediction, batch["mask"]):
                     if len(self._samples[stage]) < OVERLAY_SAMPLES:
@@ -272,10 +279,12 @@ class SegmentationModule(VlocModule):
                                             self.hparams.nms == "soft", self.hparams.soft_nms_sigma)
             height, width = self.input_size
             scale = torch.tensor([width, height, width, height], device=batch["boxes"].device)
+            sample_indices = batch["index"].tolist() if "index" in batch else list(batch["path"])
             for index, detections in enumerate(found):
                 truth = batch["boxes"][batch["boxes"][:, 0] == index]
                 truth_xyxy = xywh_to_xyxy(truth[:, 2:6] * scale)
-                self._detections[stage].append((detections.cpu(), torch.cat((truth[:, 1:2], truth_xyxy), dim=1).cpu()))
+                self._detections[stage].append((sample_indices[index], detections.cpu(),
+                                                torch.cat((truth[:, 1:2], truth_xyxy), dim=1).cpu()))
 
     def validation_step(self, batch: dict, batch_index: int) -> None:
         self._eval_step("val", batch)
@@ -284,34 +293,58 @@ class SegmentationModule(VlocModule):
         self._eval_step("test", batch)
 
     # ------------------------------------------------------------------ metrics
-    def _detection_metrics(self, stage: str) -> dict[str, float]:
-        pairs = self._detections[stage]
+    def _gathered_detections(self, stage: str) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """(detections, truth) of every rank's images in sample order, each image once."""
+        records = [record for shard in self.gather_across_ranks(self._detections[stage]) for record in shard]
         self._detections[stage] = []
+        unique = {key: (found, truth) for key, found, truth in reversed(records)}  # a padded sampler's repeats count once
+        return [unique[key] for key in sorted(unique)]
+
+    def _detection_metrics(self, stage: str) -> dict[str, float]:
+        pairs = self._gathered_detections(stage)  # collective: every rank calls it
         if not pairs:
             return {}
-        from torchmetrics.detection import MeanAveragePrecision
-
-        mean_ap = MeanAveragePrecision(box_format="xyxy", iou_type="bbox", backend="pycocotools")
-        mean_ap.update(
-            [{"boxes": d[:, :4], "scores": d[:, 4], "labels": d[:, 5].long()} for d, _ in pairs],
-            [{"boxes": t[:, 1:5], "labels": t[:, 0].long()} for _, t in pairs],
+        names = list(self.hparams.box_names or [str(i) for i in range(int(self.hparams.det_classes))])
+        result = evaluate_detections(
+            [ImageBoxes(t[:, 1:5].double().numpy(), t[:, 0].long().numpy()) for _, t in pairs],
+            [ImageBoxes(d[:, :4].double().numpy(), d[:, 5].long().numpy(), d[:, 4].double().numpy()) for d, _ in pairs],
+            names,
         )
-        scores = mean_ap.compute()
         true_positive, predicted, actual = precision_recall_at([d for d, _ in pairs], [t for _, t in pairs],
                                                                self.hparams.conf_threshold)
-        clean = lambda value: max(float(value), 0.0)  # noqa: E731 - pycocotools reports -1 when undefined
         return {
             "precision": true_positive / predicted if predicted else 0.0,
             "recall": true_positive / actual if actual else 0.0,
-            "map50": clean(scores["map_50"]),
-            "map50_95": clean(scores["map"]),
+            "map50": result.map50,
+            "map50_95": result.map50_95,
         }
+
+    def _summed_confusion(self, stage: str) -> tuple[SegmentationScores | None, int]:
+        """This stage's scores with the confusion matrix summed over the ranks, and the images they cover.
+
+        Exact when each image was evaluated on one rank (the datamodule's unpadded sampler);
+        a padded sampler's repeats are counted and reported.
+        """
+        scores = self._scores.pop(stage, None)
+        seen = self._seen.pop(stage, set())
+        if not self.has_segmentation:
+            return None, 0
+        if scores is None:
+            names = self.hparams.class_names or [str(i) for i in range(self.hparams.seg_classes)]
+            scores = SegmentationScores(int(self.hparams.seg_classes), self.hparams.ignore_index, names)
+        scores.confusion = self.sum_across_ranks(torch.from_numpy(scores.confusion)).numpy()
+        images = [key for shard in self.gather_across_ranks(sorted(seen)) for key in shard]
+        if len(images) != len(set(images)):
+            log.warning("%s: %d image(s) were evaluated on more than one rank (a padding DistributedSampler); "
+                        "mIoU counts them twice", stage, len(images) - len(set(images)))
+        return scores, len(images)
 
     def _finish(self, stage: str) -> None:
         metrics: dict[str, float] = {}
         extra: dict = {}
-        if stage in self._scores:
-            result = self._scores.pop(stage).compute()
+        scores, images = self._summed_confusion(stage)  # collective: every rank calls it
+        if scores is not None and images:
+            result = scores.compute()
             metrics.update(miou=result["miou"], pixel_acc=result["pixel_acc"])
             extra["iou_per_class"] = result["iou_per_class"]
             for name, value in result["iou_per_class"].items():

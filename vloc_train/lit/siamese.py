@@ -127,17 +127,24 @@ class SiameseModule(VlocModule):
 
     # ------------------------------------------------------------------ metrics
     def _gathered(self, stage: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(labels, distances, pair indices) of every rank's pairs, in pair order, each pair once.
+
+        A collective under DDP (every rank calls it). The shards may differ in length (an
+        unpadded sampler) and may overlap (Lightning's DistributedSampler repeats pairs to even
+        them out): the pairs are gathered as variable-length arrays and a repeated pair index
+        is kept once, so the metrics equal a single-process run's.
+        """
         outputs = self._outputs[stage]
         self._outputs[stage] = []
-        distances = torch.cat([o[0] for o in outputs]) if outputs else torch.zeros(0, dtype=torch.float64, device=self.device)
-        labels = torch.cat([o[1] for o in outputs]) if outputs else torch.zeros(0, device=self.device)
-        indices = torch.cat([o[2] for o in outputs]) if outputs else torch.zeros(0, dtype=torch.long, device=self.device)
-        if self.trainer is not None and self.trainer.world_size > 1:
-            # DistributedSampler pads to equal shards; duplicate indices are dropped below.
-            distances, labels, indices = (self.all_gather(t).reshape(-1) for t in (distances, labels, indices))
-        indices_np = indices.cpu().numpy()
-        _, unique = np.unique(indices_np, return_index=True)
-        return labels.cpu().numpy()[unique].astype(np.int64), distances.cpu().numpy()[unique], indices_np[unique]
+        local = (
+            np.concatenate([o[0].cpu().numpy() for o in outputs]) if outputs else np.zeros(0, dtype=np.float64),
+            np.concatenate([o[1].cpu().numpy() for o in outputs]) if outputs else np.zeros(0, dtype=np.int64),
+            np.concatenate([o[2].cpu().numpy() for o in outputs]) if outputs else np.zeros(0, dtype=np.int64),
+        )
+        shards = self.gather_across_ranks(local)
+        distances, labels, indices = (np.concatenate([shard[part] for shard in shards]) for part in range(3))
+        _, unique = np.unique(indices, return_index=True)
+        return labels[unique].astype(np.int64), distances[unique], indices[unique]
 
     def _finish(self, stage: str) -> None:
         labels, distances, indices = self._gathered(stage)

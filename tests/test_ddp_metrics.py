@@ -1,0 +1,62 @@
+"""Under ``trainer=ddp_cpu`` (2 gloo processes) the val metrics of every family equal one process's.
+
+The same fixed weights (a few single-process training steps, so the scores lie away from 0
+and 1) are validated under ``trainer=cpu`` and under ``trainer=ddp_cpu`` by
+tests/ddp_metrics_run.py; every rank writes the metrics it holds after the epoch (what it logs,
+monitors and, on rank 0, writes to metrics.json). The splits have odd sizes (7 images, 13
+pairs), so a padding DistributedSampler would score one sample twice and the numbers would
+differ; the eval batch of 3 leaves a short last batch on each rank.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from detection_toy import make_toy_yolo_dataset
+from siamese_data import make_pairs_dataset
+from spine_run import REPO, TESTS, cli_env
+from test_segmentation_datamodule import make_dataset
+
+SCRIPT = TESTS / "ddp_metrics_run.py"
+FIT_STEPS = 100
+
+
+def _run(*arguments: str) -> None:
+    result = subprocess.run([sys.executable, str(SCRIPT), *arguments], cwd=REPO, env=cli_env(), capture_output=True,
+                            text=True, timeout=600)
+    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
+
+
+@pytest.fixture(scope="module")
+def data_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("ddp_metrics")
+    yaml_path = make_toy_yolo_dataset(root / "detect", {"val": 7}, size=(48, 64))
+    # The detector is fitted on the val images themselves: a few steps then give a real mAP.
+    yaml_path.write_text(yaml_path.read_text().replace("val: images/val\n", "train: images/val\nval: images/val\n"))
+    make_dataset(root / "segment", {"train": 8, "val": 7, "test": 1})
+    make_pairs_dataset(root / "pairs", places=6, pairs_per_split={"train": 4, "val": 13, "test": 2}, image_size=40)
+    _run("fit", str(root), str(FIT_STEPS))
+    return root
+
+
+@pytest.mark.slow
+def test_two_gloo_ranks_give_the_single_process_val_metrics(data_root: Path, tmp_path: Path) -> None:
+    _run("cpu", str(data_root), str(tmp_path / "single"))
+    _run("ddp_cpu", str(data_root), str(tmp_path / "ddp"))
+    single = json.loads((tmp_path / "single" / "rank0.json").read_text())
+    ranks = [json.loads((tmp_path / "ddp" / f"rank{rank}.json").read_text()) for rank in (0, 1)]
+    for family in ("detect", "segment", "siamese"):
+        assert single[family].pop("world_size") == 1
+        for rank, metrics in enumerate(ranks):
+            assert metrics[family].pop("world_size") == 2
+            # Exact: both runs score the same images with the same per-image outputs, once each.
+            assert metrics[family] == single[family], (family, rank)
+    # The figures are informative (neither all-wrong nor perfect), so an image counted twice would show.
+    assert 0.05 < single["detect"]["map50"] < 0.99 and single["detect"]["per_class"]
+    assert 0.05 < single["segment"]["miou"] < 0.99 and 0.05 < single["segment"]["map50"] < 0.99
+    assert 0.55 < single["siamese"]["auc_roc"] < 0.99
+    assert single["siamese"]["tp"] + single["siamese"]["fp"] + single["siamese"]["tn"] + single["siamese"]["fn"] == 13
