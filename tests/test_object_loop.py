@@ -145,3 +145,19 @@ def test_alignment_never_fits_a_transform_its_pairs_pin_down():
     one = place_objects(frame([("sofa", .2, .2, .1, .1)]), LIBRARY)
     elsewhere = place_objects(frame([("sofa", .7, .6, .1, .1)]), LIBRARY)
     assert object_similarity(one, elsewhere, align=True) == 0.0  # a single pair is not aligned at all
+
+
+def test_one_assignment_over_all_classes_equals_the_per_class_assignments():
+    """object_similarity's single penalised assignment gives paired_ious' per-class mean IoU (random frames)."""
+    rng = np.random.default_rng(5)
+    names = ["sofa", "chair", "lamp", "door"]
+    for _ in range(200):
+        def random_frame(count):
+            centres = rng.uniform(0.1, 0.9, (count, 2))
+            sizes = rng.uniform(0.05, 0.3, (count, 2))
+            return place_objects(frame([(str(rng.choice(names)), *c, *s) for c, s in zip(centres, sizes)]), LIBRARY)
+        a, b = random_frame(int(rng.integers(1, 8))), random_frame(int(rng.integers(1, 8)))
+        if not len(a) or not len(b):
+            continue
+        expected = sum(iou for _, _, iou in paired_ious(a, b)) / max(len(a), len(b))
+        assert object_similarity(a, b, tolerance=20) == pytest.approx(expected, abs=1e-12)

@@ -29,6 +29,7 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -61,6 +62,19 @@ class FrameObjects:
     def __len__(self) -> int:
         return len(self.class_names)
 
+    # Cached per frame (a key frame is compared with every later frame): counts, names as an array.
+    @cached_property
+    def counts(self) -> Counter:
+        return Counter(self.class_names)
+
+    @cached_property
+    def names_array(self) -> np.ndarray:
+        return np.asarray(self.class_names, dtype=object)
+
+    @cached_property
+    def signature(self) -> str:
+        return ",".join(f"{name}:{self.counts[name]}" for name in sorted(self.counts))
+
 
 def place_objects(objects: FrameObjects, library: SemanticLibrary) -> FrameObjects:
     """The objects that describe the place: confident enough and of a static class (canonical names)."""
@@ -72,14 +86,31 @@ def place_objects(objects: FrameObjects, library: SemanticLibrary) -> FrameObjec
 
 def signature(objects: FrameObjects) -> str:
     """Classes and counts as one string, classes in name order: ``bench:2,car:1``."""
-    counts = Counter(objects.class_names)
-    return ",".join(f"{name}:{counts[name]}" for name in sorted(counts))
+    return objects.signature
 
 
 def signature_difference(a: FrameObjects, b: FrameObjects) -> int:
     """How many objects one frame has that the other lacks, counted per class (0 = equal signatures)."""
-    counts_a, counts_b = Counter(a.class_names), Counter(b.class_names)
-    return sum(((counts_a - counts_b) + (counts_b - counts_a)).values())
+    if a.signature == b.signature:
+        return 0
+    counts_a, counts_b = a.counts, b.counts
+    return sum(abs(counts_a.get(name, 0) - counts_b.get(name, 0)) for name in counts_a.keys() | counts_b.keys())
+
+
+def _same_class_assignment(values: np.ndarray, same: np.ndarray, maximize: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and columns of the same-class pairs of one assignment over all classes at once.
+
+    Equivalent to one ``linear_sum_assignment`` per class: a cross-class pair costs more than
+    every same-class gain together, so the assignment makes as few as it must (then dropped).
+    When every class has at most one box on each side the pairs are fixed and need no solver.
+    """
+    if same.sum(axis=1).max(initial=0) <= 1 and same.sum(axis=0).max(initial=0) <= 1:
+        return np.nonzero(same)
+    span = float(np.abs(values[same]).sum()) + 1.0 if same.any() else 1.0
+    penalised = np.where(same, values, -span if maximize else span)
+    rows, columns = linear_sum_assignment(penalised, maximize=maximize)
+    keep = same[rows, columns]
+    return rows[keep], columns[keep]
 
 
 def paired_ious(a: FrameObjects, b: FrameObjects, boxes_a: np.ndarray | None = None) -> list[tuple[int, int, float]]:
@@ -104,14 +135,10 @@ def _centres(boxes: np.ndarray) -> np.ndarray:
 
 def _centre_pairs(a: FrameObjects, b: FrameObjects) -> list[tuple[int, int]]:
     """Same-class pairs by box-centre distance (the pairing an alignment is fitted to)."""
-    pairs: list[tuple[int, int]] = []
-    centres_a, centres_b = _centres(a.boxes), _centres(b.boxes)
-    for name in sorted(set(a.class_names) & set(b.class_names)):
-        rows = [i for i, n in enumerate(a.class_names) if n == name]
-        columns = [j for j, n in enumerate(b.class_names) if n == name]
-        cost = np.linalg.norm(centres_a[rows][:, None] - centres_b[columns][None], axis=-1)
-        pairs += [(rows[r], columns[c]) for r, c in zip(*linear_sum_assignment(cost))]
-    return pairs
+    same = a.names_array[:, None] == b.names_array[None, :]
+    cost = np.linalg.norm(_centres(a.boxes)[:, None] - _centres(b.boxes)[None], axis=-1)
+    rows, columns = _same_class_assignment(cost, same, maximize=False)
+    return list(zip(rows.tolist(), columns.tolist()))
 
 
 def _similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -160,8 +187,10 @@ def object_similarity(a: FrameObjects, b: FrameObjects, tolerance: int = 0, alig
     """
     if len(a) == 0 or len(b) == 0 or signature_difference(a, b) > tolerance:
         return None
-    pairs = paired_ious(a, b, align_boxes(a, b) if align else None)
-    return float(sum(iou for _, _, iou in pairs) / max(len(a), len(b)))
+    # The pairs of paired_ious, found by one assignment over all classes (tests check both agree).
+    ious = box_iou(align_boxes(a, b) if align else a.boxes, b.boxes)
+    rows, columns = _same_class_assignment(ious, a.names_array[:, None] == b.names_array[None, :], maximize=True)
+    return float(ious[rows, columns].sum() / max(len(a), len(b)))
 
 
 def siamese_similarity(distance: float, threshold: float) -> float:
@@ -207,7 +236,11 @@ class ObjectLoopDetector:
     def best_match(self, objects: FrameObjects) -> tuple[int, float]:
         """(key frame, similarity) of the most similar comparable key frame, (-1, 0.0) when none."""
         best_frame, best = -1, 0.0
+        if len(objects) == 0:
+            return best_frame, best
         for frame, keyframe in self.keyframes:
+            if self.tolerance == 0 and keyframe.signature != objects.signature:
+                continue  # the cheap test first: most key frames differ in signature
             score = object_similarity(keyframe, objects, self.tolerance, self.align)
             if score is not None and (best_frame < 0 or score > best):
                 best_frame, best = frame, score
