@@ -60,3 +60,30 @@ def test_two_gloo_ranks_give_the_single_process_val_metrics(data_root: Path, tmp
     assert 0.05 < single["segment"]["miou"] < 0.99 and 0.05 < single["segment"]["map50"] < 0.99
     assert 0.55 < single["siamese"]["auc_roc"] < 0.99
     assert single["siamese"]["tp"] + single["siamese"]["fp"] + single["siamese"]["tn"] + single["siamese"]["fn"] == 13
+
+
+def test_an_image_repeated_by_a_padding_sampler_is_scored_once() -> None:
+    """Lightning's DistributedSampler repeats the first images to even out the shards: mAP counts them once."""
+    import numpy as np
+
+    from vloc_train.lit.detect import DetectionModule
+    from vloc_train.metrics.detection import ImageBoxes, evaluate_detections
+
+    rng = np.random.default_rng(0)
+    records = []
+    for index in range(5):
+        corner = rng.uniform(0, 30, (3, 2))
+        truth = np.concatenate((corner, corner + rng.uniform(15, 30, (3, 2))), axis=1)  # x1 y1 x2 y2
+        found = truth + rng.normal(0, 3, truth.shape)
+        classes = rng.integers(0, 3, 3)
+        records.append((index, ImageBoxes(truth, classes), ImageBoxes(found, classes, rng.uniform(0.1, 1.0, 3))))
+    module = DetectionModule(num_classes=3, scale="n", imgsz=64)
+    # rank 0 then rank 1 of a 2-way padded split of 5 images: 0 2 4 | 1 3 0
+    module._eval_images["val"] = [records[i] for i in (0, 2, 4, 1, 3, 0)]
+    module._finish("val")
+    expected = evaluate_detections([gt for _, gt, _ in records], [pred for _, _, pred in records], module.class_names)
+    repeated = evaluate_detections([records[i][1] for i in (0, 2, 4, 1, 3, 0)], [records[i][2] for i in (0, 2, 4, 1, 3, 0)],
+                                   module.class_names)
+    assert 0 < expected.map50_95 < 1 and repeated.map50_95 != expected.map50_95  # the repeat would show
+    assert module.final_metrics["val"]["map50_95"] == expected.map50_95
+    assert module.final_metrics["val"]["map50"] == expected.map50
