@@ -1,4 +1,6 @@
 # Two CPU processes with the gloo backend: exercises the distributed code path on any machine.
+# Val/test metrics are reduced over the processes before they are logged, monitored or written:
+# they equal a one-process run's (tests/test_ddp_metrics.py).
 defaults:
   - default
 
