@@ -21,9 +21,10 @@ import pytest
 from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel, Trajectory, read_trajectory, write_camera_yaml, write_tum
 from vloc_runtime.keyframe_map import KeyframeMap
-from vloc_runtime.localization import LocalizationConfig, LocalizationSystem, position_errors_m
+from vloc_runtime.localization import LocalizationConfig, LocalizationSystem
 from vloc_runtime.odometry import FixedAltitude, VisualOdometry
 from vloc_runtime.place_verification import PlaceVerifier
+from vloc_runtime.trajectory_metrics import drift_errors
 from vloc_runtime.trajectory_plot import LoopMark, draw_top_view
 
 pytest.importorskip("gtsam")
@@ -181,7 +182,7 @@ def fly(scene, correction: str, verify: bool = True, false_at=None, radius: floa
 
 
 def drift_cm(results, truth, key: str = "corrected_pose") -> float:
-    return float(position_errors_m(np.stack([getattr(r, key) for r in results]), truth).mean() * 100)
+    return float(drift_errors(np.stack([getattr(r, key) for r in results]), truth).mean() * 100)
 
 
 @pytest.fixture(scope="module")

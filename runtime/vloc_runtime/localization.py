@@ -310,11 +310,3 @@ class LocalizationSystem:
 
     def _image_id(self, match) -> str:
         return "" if match is None else str(self.map.image_ids[match.index])
-
-
-def position_errors_m(estimate: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """Per-frame Euclidean distance (m) between estimated and true camera positions, (N, 4, 4) each, same frames."""
-    estimate, truth = np.asarray(estimate, dtype=np.float64), np.asarray(truth, dtype=np.float64)
-    if estimate.shape != truth.shape:
-        raise InputError(f"{len(estimate)} estimated poses against {len(truth)} true ones; expected one per frame")
-    return np.linalg.norm(estimate[:, :3, 3] - truth[:, :3, 3], axis=1)

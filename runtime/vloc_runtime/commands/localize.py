@@ -126,22 +126,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _metrics(estimate: np.ndarray, truth: np.ndarray, timestamps: np.ndarray, reference: Trajectory) -> dict:
-    from vloc_runtime.localization import position_errors_m
-    from vloc_runtime.trajectory_metrics import trajectory_metrics
+    """Seed 000's drift figures (vloc_runtime.trajectory_metrics.drift_metrics) plus ATE / RPE, frame for frame."""
+    from vloc_runtime.trajectory_metrics import drift_errors, drift_metrics, trajectory_metrics
 
-    errors = position_errors_m(estimate, truth)
-    travelled = float(np.sum(np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1)))
     scores = trajectory_metrics(Trajectory.from_matrices(timestamps, estimate), reference)
     return {
-        "avg_drift_cm": float(errors.mean() * 100),
-        "final_drift_cm": float(errors[-1] * 100),
-        "max_drift_cm": float(errors.max() * 100),
-        "avg_drift_per_100m_cm": float(errors.mean() * 100 / travelled * 100) if travelled > 0 else math.nan,
+        **drift_metrics(estimate, truth),
+        "max_drift_cm": float(drift_errors(estimate, truth).max() * 100),
         "ate_rmse_m": scores.get("ate_rmse_m", math.nan),
         "rpe_trans_m": scores.get("rpe_trans_m", math.nan),
         "rpe_rot_deg": scores.get("rpe_rot_deg", math.nan),
-        "frames": len(errors),
-        "path_length_m": travelled,
+        "frames": len(estimate),
     }
 
 
