@@ -1,5 +1,5 @@
 # @package _global_
-# A detector for object-level loop closure (seed 001) sized for a 2-core CPU: YOLOv8n at imgsz 320 on the small
+# A detector for object-level loop closure (seed 001) sized for a 2-core CPU: YOLOv8n at imgsz 256 on the small
 # synthetic objects set (18 classes), a fixed epoch budget (~15 CPU minutes, docs/object_loops.md has the
 # measured time and mAP), the synthetic world's semantic library in the export's metadata.
 #   vloc-train experiment=objects_yolov8n_cpu export_onnx=true
@@ -14,11 +14,11 @@ seed: 100
 tags: [seed001, objects, "YOLOv8n", cpu]
 
 data:
-  imgsz: 320
+  imgsz: 256
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
-  close_mosaic: 5
+  close_mosaic: 2
   generate_size: small
   dataset_yaml: ${paths.data_dir}/objects_small/dataset.yaml
 
@@ -32,5 +32,5 @@ callbacks:
     warmup_steps: 200
 
 trainer:
-  max_epochs: 30
+  max_epochs: 6
   num_sanity_val_steps: 0

@@ -97,9 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", type=Path, default=None,
                         help="exported Siamese branch (--method siamese) or detector (objects, fused)")
     parser.add_argument("--images", required=True, type=Path, help="folder of frames, processed in sorted file-name order")
-    parser.add_argument("--out", type=Path, default=None, help="CSV to write (default: stdout)")
+    parser.add_argument("--out", type=Path, default=None, help="CSV to write (default: stdout); --method objects/fused: a folder")
     parser.add_argument("--database", type=Path, default=None, help="folder of map images to match against instead of earlier frames")
-    parser.add_argument("--threshold", type=float, default=None, help="loop if distance <= this (default: the model's validation threshold)")
+    parser.add_argument("--threshold", type=float, default=None, help="siamese: loop if distance <= this (default: the model's validation threshold); objects/fused: loop if similarity > this (default 0.8 / 0.5)")
     parser.add_argument("--min-gap", type=int, default=20, help="a keyframe is searchable only this many frames later (default 20)")
     parser.add_argument("--keyframe-every", type=int, default=1, help="store every N-th frame as a keyframe (default 1)")
     parser.add_argument("--backend", choices=("auto", "linear", "faiss"), default="auto", help="keyframe search (faiss needs faiss-cpu)")
