@@ -65,6 +65,27 @@ def _objects(dataset: Path, folder: str, names: list[str], frames: list[str], de
     return [P.detected_objects(detector(cv2.imread(str(path)))) for path in images], images
 
 
+def _visits_figure(dataset: Path, split: str, names: list[str], library, frames: list[str], path: Path) -> None:
+    """One test place over its visits (map, same, changed), label boxes green (static) or red (dynamic)."""
+    place = frames[0].split("_", 1)[1]
+    panels = []
+    for name in sorted(f for f in frames if f.endswith(place)):
+        image = cv2.imread(str(dataset / "images" / split / name))
+        height, width = image.shape[:2]
+        objects = P.read_label_objects(dataset / "labels" / split / (Path(name).stem + ".txt"), names, width, height)
+        for box, class_name in zip(objects.boxes.round().astype(int), objects.class_names):
+            colour = (40, 220, 40) if library.is_static(class_name) else (40, 40, 230)
+            cv2.rectangle(image, tuple(box[:2]), tuple(box[2:]), colour, 2)
+            cv2.putText(image, class_name, (int(box[0]), max(int(box[1]) - 3, 10)), cv2.FONT_HERSHEY_SIMPLEX, 0.4, colour, 1)
+        cv2.putText(image, name, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.7, (255, 255, 255), 2)
+        panels.append(cv2.resize(image, (width // 2, height // 2), interpolation=cv2.INTER_AREA))
+    ok, encoded = cv2.imencode(".png", np.hstack(panels))
+    if ok:
+        temporary = path.with_name(f".{path.name}.tmp")
+        temporary.write_bytes(encoded.tobytes())
+        temporary.replace(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--dataset", type=Path, default=Path("datasets/objects_small"))
@@ -138,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         "rows": rows, "seconds": round(time.perf_counter() - started, 1),
     }
     atomic_write_text(args.out / "object_loops.json", json.dumps(record, indent=2) + "\n")
+    _visits_figure(args.dataset, args.split, names, library, frames, args.out / "visits.png")
     lines = ["| boxes | dynamic | lighting | method | precision | recall | max recall @ P=1 | PR-AUC | positives |",
              "|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
