@@ -134,6 +134,17 @@ def _holds_only_hydra_bookkeeping(folder: Path) -> bool:
     return all(entry.name in _HYDRA_BOOKKEEPING or (entry.is_file() and entry.suffix == ".log") for entry in folder.iterdir())
 
 
+def _close_log_files_in(folder: Path) -> None:
+    """Detach and close the log handlers writing into ``folder``, so no later log line reopens a file there."""
+    folder = folder.resolve()
+    for logger in [logging.getLogger(), *(item for item in logging.Logger.manager.loggerDict.values()
+                                          if isinstance(item, logging.Logger))]:
+        for handler in list(logger.handlers):
+            if isinstance(handler, logging.FileHandler) and folder in Path(handler.baseFilename).resolve().parents:
+                logger.removeHandler(handler)
+                handler.close()
+
+
 @contextmanager
 def discard_run_dir_on_failure() -> Iterator[None]:
     """A failed command leaves no run folder that holds only Hydra's .hydra/ and the job's log.
@@ -150,6 +161,7 @@ def discard_run_dir_on_failure() -> Iterator[None]:
         if HydraConfig.initialized():
             folder = Path(HydraConfig.get().runtime.output_dir)
             if folder.is_dir() and _holds_only_hydra_bookkeeping(folder):
+                _close_log_files_in(folder)
                 shutil.rmtree(folder, ignore_errors=True)
                 # Parents this run created (outputs/export/) go too while empty, up to the launch directory.
                 launch_dir = Path(HydraConfig.get().runtime.cwd).resolve()
