@@ -136,9 +136,21 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
     classes = cv2.remap(world.class_map, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REFLECT_101)
     image = _sample_orthophoto(world, camera, pose, map_x, map_y, depth, hit)
     dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
+    _draw_on_ground(world, camera, pose, image, classes, ground_x, ground_y, hit, dynamic)
+    sky = ~hit
+    if sky.any():
+        classes[sky] = C.SKY
+        image[sky] = _sky_colour(camera, pose)[sky]
+    return Render(image, classes, depth.astype(np.float32, copy=False), ground_x, ground_y, hit, pose.copy(), list(dynamic))
+
+
+def _draw_on_ground(world: World, camera: CameraModel, pose: np.ndarray, image: np.ndarray, classes: np.ndarray,
+                    ground_x: np.ndarray, ground_y: np.ndarray, ground_seen: np.ndarray,
+                    dynamic: list[WorldObject]) -> None:
+    """Draw the markers and the visit's dynamic objects in view where the pixel sees the ground."""
     marker_radii = [sheet_geometry(m)[1] * math.sqrt(2.0) for m in world.markers]
     near_markers = possibly_in_view(camera, pose, [(m.x, m.y) for m in world.markers], marker_radii)
-    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, hit,
+    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, ground_seen,
                   [m for m, near in zip(world.markers, near_markers) if near])
     near_objects = possibly_in_view(camera, pose, [(o.x, o.y) for o in dynamic],
                                     [0.5 * math.hypot(o.length_m, o.width_m) for o in dynamic])
@@ -146,12 +158,7 @@ def render(world: World, camera: CameraModel, pose: np.ndarray, visit: int = 0,
     boxes = _boxes_of(camera, pose, [obj.footprint(16) for obj in candidates])
     for obj, box in zip(candidates, boxes):
         if box is not None:
-            _draw_dynamic(image, classes, ground_x, ground_y, hit, obj, box)
-    sky = ~hit
-    if sky.any():
-        classes[sky] = C.SKY
-        image[sky] = _sky_colour(camera, pose)[sky]
-    return Render(image, classes, depth.astype(np.float32, copy=False), ground_x, ground_y, hit, pose.copy(), list(dynamic))
+            _draw_dynamic(image, classes, ground_x, ground_y, ground_seen, obj, box)
 
 
 def possibly_in_view(camera: CameraModel, pose: np.ndarray, centres_xy: list[tuple[float, float]],
@@ -455,17 +462,7 @@ def _render_with_solids(world: World, solids: Structures, camera: CameraModel, p
     shadow = _shadow_factors(solids, ground_x, ground_y, ground_seen, rows, cols, points, face_normal) \
         if shadows else None
     dynamic = world.dynamic_objects(visit) if dynamic_objects is None else dynamic_objects
-    marker_radii = [sheet_geometry(m)[1] * math.sqrt(2.0) for m in world.markers]
-    near_markers = possibly_in_view(camera, pose, [(m.x, m.y) for m in world.markers], marker_radii)
-    _draw_markers(world, camera, pose, image, classes, ground_x, ground_y, ground_seen,
-                  [m for m, near in zip(world.markers, near_markers) if near])
-    near_objects = possibly_in_view(camera, pose, [(o.x, o.y) for o in dynamic],
-                                    [0.5 * math.hypot(o.length_m, o.width_m) for o in dynamic])
-    candidates = [obj for obj, near in zip(dynamic, near_objects) if near]
-    boxes = _boxes_of(camera, pose, [obj.footprint(16) for obj in candidates])
-    for obj, box in zip(candidates, boxes):
-        if box is not None:
-            _draw_dynamic(image, classes, ground_x, ground_y, ground_seen, obj, box)
+    _draw_on_ground(world, camera, pose, image, classes, ground_x, ground_y, ground_seen, dynamic)
     if shadow is not None:
         # After the markers and people: they lie on the ground, so the ground's shadow is theirs.
         shadow_rows, shadow_cols, factor = shadow
