@@ -14,6 +14,8 @@ Examples::
 Data sets (``--dim`` 1000, the Siamese models' Linear(512, 1000) + Sigmoid head):
 
 - ``random``: i.i.d. uniform [0, 1) components (no structure at all: the hard case for graphs).
+- ``real``: rows of ``--embeddings``, a trained model's embeddings of rendered images (as many
+  keyframes as there are images; see docs/keyframe_map.md for the set measured).
 - ``surrogate`` (no trained Siamese model exists at 1M keyframes, so this stands in for real
   embeddings, and says so): flights of ``--flight-length`` keyframes whose rank-``--rank``
   latent state follows an AR(1) process z_t = a z_(t-1) + sqrt(1 - a^2) e_t (a = 0.99, so
@@ -179,6 +181,15 @@ def bench_size(args, dataset: str, count: int, results: list, out_path: Path | N
 
         def fresh(n, seed):
             return random_dataset(n, args.dim, seed + 7919)
+    elif dataset == "real":
+        embeddings = np.load(args.embeddings, mmap_mode="r")
+        if embeddings.ndim != 2 or len(embeddings) < count + args.queries:
+            raise SystemExit(f"--embeddings {args.embeddings}: shape {embeddings.shape}; {count} keyframes and "
+                             f"{args.queries} held-out rows for the random queries are needed")
+        data = np.ascontiguousarray(embeddings[:count], dtype=np.float32)
+
+        def fresh(n, seed):  # images the map does not hold: the rows after the keyframes
+            return np.ascontiguousarray(embeddings[count:count + n], dtype=np.float32)
     else:
         surrogate = Surrogate(args.dim, args.rank, args.flight_length, args.seed)
         data = surrogate.sample(count, args.seed)
@@ -311,7 +322,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[10000, 100000])
-    parser.add_argument("--datasets", nargs="+", choices=("random", "surrogate"), default=["random", "surrogate"])
+    parser.add_argument("--datasets", nargs="+", choices=("random", "surrogate", "real"), default=["random", "surrogate"])
+    parser.add_argument("--embeddings", type=Path, default=None,
+                        help="real: an N x D .npy of a trained model's embeddings (vloc-runtime embed); the first "
+                             "SIZE rows are the map, the next --queries rows the fresh (random-kind) queries")
     parser.add_argument("--backends", nargs="+", choices=APPROXIMATE, default=list(APPROXIMATE))
     parser.add_argument("--query-kinds", nargs="+", choices=("revisit", "random"), default=["revisit", "random"])
     parser.add_argument("--dim", type=int, default=1000)
@@ -332,6 +346,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
+    if "real" in args.datasets:
+        if args.embeddings is None or not args.embeddings.is_file():
+            parser.error(f"--datasets real needs --embeddings FILE.npy (got {args.embeddings})")
+        args.dim = int(np.load(args.embeddings, mmap_mode="r").shape[1])
     header = {
         "command": " ".join([os.path.basename(sys.argv[0]), *argv]),
         "machine": machine_info(),
