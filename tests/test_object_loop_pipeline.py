@@ -90,9 +90,15 @@ def test_semantic_library_round_trips_through_the_onnx_export(tmp_path):
     model = load_onnx(path, "detect")
     assert P.library_of_model(model) == library
     assert SemanticLibrary.from_json(model.raw_metadata["semantic_library"]) == library
-    without = export_onnx(DetectionModule(num_classes=3, class_names=names, imgsz=64).eval(), tmp_path / "plain.onnx").path
+    # A detector exported without a library: its metadata lacks the key (no second export needed to see that).
+    assert "semantic_library" not in DetectionModule(num_classes=3, class_names=names, imgsz=64).export_metadata()
+
+    class Plain:
+        raw_metadata = {key: value for key, value in model.raw_metadata.items() if key != "semantic_library"}
+        path = "plain.onnx"
+
     with pytest.raises(InputError, match="semantic_library"):
-        P.library_of_model(load_onnx(without, "detect"))
+        P.library_of_model(Plain())
 
 
 def test_library_mapping_accepts_config_mappings_and_refuses_others():
