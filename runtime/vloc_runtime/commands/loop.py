@@ -246,6 +246,8 @@ def _object_loops(args: argparse.Namespace) -> int:
         raise CommandError(f"--method {args.method} needs exactly one of --model (a detector) and --labels (oracle boxes)")
     if args.method == "fused" and args.siamese_model is None:
         raise CommandError("--method fused needs --siamese-model (an exported Siamese branch)")
+    if args.tolerance < 0:
+        raise CommandError(f"--tolerance must be >= 0, got {args.tolerance}")
     frames = list_images(args.images)
     objects, library = _frame_objects(args, frames)
     places = P.library_objects(objects, library)
