@@ -65,6 +65,7 @@ import numpy as np
 
 from vloc_runtime.formats import FormatError, atomic_write_text
 from vloc_runtime.images import list_images
+from vloc_runtime.loop import BACKENDS
 from vloc_runtime.subcommands import CommandError
 
 COLUMNS = ("frame", "image", "best_keyframe", "best_keyframe_image", "distance", "loop", "matched_against")
@@ -102,7 +103,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", type=float, default=None, help="siamese: loop if distance <= this (default: the model's validation threshold); objects/fused: loop if similarity > this (default 0.8 / 0.5)")
     parser.add_argument("--min-gap", type=int, default=20, help="a keyframe is searchable only this many frames later (default 20)")
     parser.add_argument("--keyframe-every", type=int, default=1, help="store every N-th frame as a keyframe (default 1)")
-    parser.add_argument("--backend", choices=("auto", "linear", "faiss"), default="auto", help="keyframe search (faiss needs faiss-cpu)")
+    parser.add_argument("--backend", choices=BACKENDS, default="auto",
+                        help="keyframe search: exact scan, or FAISS / hnswlib (pip install vloc-runtime[index]); auto = exact")
     parser.add_argument("--top-k", type=int, default=None, metavar="K", help="write the K best keyframes per frame, one row each (exact scan)")
     parser.add_argument("--batch-size", type=int, default=32, help="--top-k: images per onnxruntime call (default 32)")
     parser.add_argument("--quiet", action="store_true", help="no progress output on stderr")
