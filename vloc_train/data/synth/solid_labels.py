@@ -19,7 +19,14 @@ from vloc_runtime.formats import CameraModel
 
 from vloc_train.data.synth.labels import BOX_CLASSES, MIN_VISIBLE, Label, _outline_visibility
 from vloc_train.data.synth.render import Render, possibly_in_view, project_points, within_model
-from vloc_train.data.synth.structures import BOX, CYLINDER, Structures, structures_of
+from vloc_train.data.synth.structures import (
+    BOX,
+    CYLINDER,
+    Structures,
+    fibonacci_ellipsoid,
+    solid_to_world,
+    structures_of,
+)
 from vloc_train.data.synth.world import World
 
 
@@ -111,17 +118,8 @@ def _outline_points(solids: Structures, index: int, per_edge: int = 8) -> np.nda
         ring = np.column_stack([a * np.cos(angles), a * np.sin(angles)])
         local = np.vstack([np.column_stack([ring, np.full(len(ring), z)]) for z in np.linspace(-c, c, 4)])
     else:
-        count = 600
-        k = np.arange(count) + 0.5
-        polar = np.arccos(1 - 2 * k / count)
-        azimuth = math.pi * (1 + 5 ** 0.5) * k
-        local = np.column_stack([a * np.sin(polar) * np.cos(azimuth), b * np.sin(polar) * np.sin(azimuth),
-                                 c * np.cos(polar)])
-    yaw = math.radians(float(solids.yaw_deg[index]))
-    cos, sin = math.cos(yaw), math.sin(yaw)
-    x = local[:, 0] * cos - local[:, 1] * sin + solids.centre[index, 0]
-    y = local[:, 0] * sin + local[:, 1] * cos + solids.centre[index, 1]
-    return np.column_stack([x, y, local[:, 2] + solids.centre[index, 2]])
+        local = fibonacci_ellipsoid(a, b, c, 600)
+    return solid_to_world(solids, index, local)
 
 
 __all__ = ["solid_object_labels"]

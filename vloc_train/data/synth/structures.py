@@ -577,12 +577,20 @@ def _solid_samples(solids: Structures, index: int, spacing: float) -> np.ndarray
         # A Fibonacci sphere, stretched: about area / spacing^2 points (Thomsen's area formula).
         p = 1.6075
         area = 4 * math.pi * (((a * b) ** p + (a * c) ** p + (b * c) ** p) / 3) ** (1 / p)
-        count = max(16, int(area / (spacing * spacing)))
-        k = np.arange(count) + 0.5
-        polar = np.arccos(1 - 2 * k / count)
-        azimuth = math.pi * (1 + 5 ** 0.5) * k
-        local = np.column_stack([a * np.sin(polar) * np.cos(azimuth), b * np.sin(polar) * np.sin(azimuth),
-                                 c * np.cos(polar)])
+        local = fibonacci_ellipsoid(a, b, c, max(16, int(area / (spacing * spacing))))
+    return solid_to_world(solids, index, local)
+
+
+def fibonacci_ellipsoid(a: float, b: float, c: float, count: int) -> np.ndarray:
+    """``count`` near-uniform points on the ellipsoid of semi-axes a, b, c (a stretched Fibonacci sphere)."""
+    k = np.arange(count) + 0.5
+    polar = np.arccos(1 - 2 * k / count)
+    azimuth = math.pi * (1 + 5 ** 0.5) * k
+    return np.column_stack([a * np.sin(polar) * np.cos(azimuth), b * np.sin(polar) * np.sin(azimuth), c * np.cos(polar)])
+
+
+def solid_to_world(solids: Structures, index: int, local: np.ndarray) -> np.ndarray:
+    """Points (N, 3) in solid ``index``'s frame (centred, yaw 0) -> world coordinates."""
     yaw = math.radians(float(solids.yaw_deg[index]))
     cos, sin = math.cos(yaw), math.sin(yaw)
     world_xy = np.column_stack([local[:, 0] * cos - local[:, 1] * sin, local[:, 0] * sin + local[:, 1] * cos])
