@@ -18,7 +18,7 @@ data:
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
-  close_mosaic: 2
+  close_mosaic: 4
   generate_size: small
   dataset_yaml: ${paths.data_dir}/objects_small/dataset.yaml
 
@@ -32,5 +32,5 @@ callbacks:
     warmup_steps: 200
 
 trainer:
-  max_epochs: 6
+  max_epochs: 16
   num_sanity_val_steps: 0
