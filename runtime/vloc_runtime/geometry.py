@@ -55,3 +55,18 @@ def rvec_tvec_to_camera_to_world(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarr
     pose[:3, :3] = rotation_wc.T
     pose[:3, 3] = -rotation_wc.T @ np.asarray(tvec, dtype=np.float64).reshape(3)
     return pose
+
+
+def undistort_points_iterated(points: np.ndarray, camera_matrix: np.ndarray, distortion: np.ndarray,
+                              new_camera_matrix: np.ndarray | None = None, iterations: int = 20,
+                              epsilon: float = 1e-9) -> np.ndarray:
+    """Raw pixels (N, 2) -> undistorted points (N, 2), iterated to ``epsilon`` (OpenCV's default stops after 5 steps).
+
+    Normalised coordinates without ``new_camera_matrix``, pixels of that matrix with it.
+    """
+    points = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 1, 2))
+    if len(points) == 0:
+        return np.zeros((0, 2), np.float64)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, iterations, epsilon)
+    return cv2.undistortPoints(points, camera_matrix, distortion, R=None, P=new_camera_matrix,
+                               criteria=criteria).reshape(-1, 2)

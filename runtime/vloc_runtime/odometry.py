@@ -63,6 +63,7 @@ import numpy as np
 from vloc_runtime.altitude import AltimeterCSV, FixedAltitude, ScaleSource
 from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel, FormatError, atomic_write_text
+from vloc_runtime.geometry import undistort_points_iterated
 
 __all__ = [
     "METHODS",
@@ -168,23 +169,9 @@ class OdometryStep:
         return self.status == "ok"
 
 
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-9)
-
-
 def undistort_pixels(points: np.ndarray, camera_matrix: np.ndarray, distortion: np.ndarray) -> np.ndarray:
-    """Raw (N, 2) pixels -> undistorted pixels of the same camera matrix, iterated to 1e-9 (not OpenCV's default 5 steps).
-
-    OpenCV 4 names the iterated version ``undistortPointsIter``; OpenCV 5 gives ``undistortPoints`` the criteria.
-    """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 1, 2)
-    if len(points) == 0:
-        return np.zeros((0, 2), np.float64)
-    if hasattr(cv2, "undistortPointsIter"):
-        undistorted = cv2.undistortPointsIter(points, camera_matrix, distortion, None, camera_matrix, _UNDISTORT_CRITERIA)
-    else:
-        undistorted = cv2.undistortPoints(points, camera_matrix, distortion, R=None, P=camera_matrix,
-                                          criteria=_UNDISTORT_CRITERIA)
-    return undistorted.reshape(-1, 2)
+    """Raw (N, 2) pixels -> undistorted pixels of the same camera matrix, iterated to 1e-9 (not OpenCV's default 5 steps)."""
+    return undistort_points_iterated(points, camera_matrix, distortion, camera_matrix, iterations=20, epsilon=1e-9)
 
 
 def nadir_pose(altitude_m: float) -> np.ndarray:

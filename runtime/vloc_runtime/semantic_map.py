@@ -2,8 +2,8 @@
 
 Per frame, every pixel with a usable depth is
 
-1. undistorted: its ray (x, y, 1) in the camera frame comes from ``cv2.undistortPointsIter``
-   (iterated to convergence; OpenCV's plain ``undistortPoints`` stops after 5 iterations),
+1. undistorted: its ray (x, y, 1) in the camera frame comes from ``cv2.undistortPoints``
+   iterated to convergence (``geometry.undistort_points_iterated``; the default stops after 5 steps),
    computed once per camera for the whole pixel grid;
 2. back-projected with its depth Z along the optical axis (REFERENCE.md):
    X = (u' - cx) Z / fx, Y = (v' - cy) Z / fy on the undistorted pixel (u', v'), i.e. Z times the ray;
@@ -41,6 +41,7 @@ import numpy as np
 
 from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel, FormatError, Trajectory
+from vloc_runtime.geometry import undistort_points_iterated
 from vloc_runtime.pointcloud import SemanticPointCloud
 
 Item = TypeVar("Item")
@@ -55,7 +56,6 @@ DEFAULT_DEPTH_SCALE = 0.001  # metres per depth-PNG unit: millimetres
 _KEY_BITS = 21
 _KEY_OFFSET = 1 << (_KEY_BITS - 1)
 _KEY_MASK = (1 << _KEY_BITS) - 1
-_UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
 # ---------------------------------------------------------------- geometry
@@ -67,16 +67,8 @@ def undistorted_rays(camera: CameraModel, pixels: np.ndarray) -> np.ndarray:
     x = (u' - cx) / fx, y = (v' - cy) / fy of the undistorted pixel (u', v'), so a point at depth Z
     along the optical axis is Z times its ray.
     """
-    pixels = np.ascontiguousarray(np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2))
-    if len(pixels) == 0:
-        return np.zeros((0, 3))
-    if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4
-        normalised = cv2.undistortPointsIter(pixels, camera.camera_matrix, camera.distortion_coefficients,
-                                             None, None, _UNDISTORT_CRITERIA)
-    else:  # OpenCV 5 folded the iteration criteria into undistortPoints
-        normalised = cv2.undistortPoints(pixels, camera.camera_matrix, camera.distortion_coefficients,
-                                         criteria=_UNDISTORT_CRITERIA)
-    normalised = normalised.reshape(-1, 2)
+    normalised = undistort_points_iterated(pixels, camera.camera_matrix, camera.distortion_coefficients,
+                                           iterations=100, epsilon=1e-12)
     return np.column_stack([normalised, np.ones(len(normalised))])
 
 
