@@ -30,7 +30,7 @@ CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "logger", "ca
 
 def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fit and test as configured; returns (metrics.json content, built objects)."""
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), provenance.cpu_seconds()
     spine.log_lightning_to_file()
     L.seed_everything(cfg.seed, workers=True)
     if cfg.get("ckpt_path"):
@@ -62,7 +62,7 @@ def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
             seed=int(cfg.seed), git_sha=run.git_sha, config_hash=run.config_hash, config_hash_without_seed=run.config_hash_without_seed,
             task=cfg.task.name, experiment=cfg.experiment_name, monitor=cfg.task.monitor, best_checkpoint=best,
             epochs=trainer.current_epoch, global_step=trainer.global_step, duration_s=round(time.perf_counter() - started, 1),
-            tags=list(cfg.get("tags") or []),
+            tags=list(cfg.get("tags") or []), cpu_s=round(provenance.cpu_seconds() - cpu_started, 1), machine=provenance.machine(),
         )  # fmt: skip
         figures = results.save_plots(module, Path(cfg.paths.plots_dir))
         results.log_figures_to_tensorboard(trainer, figures)

@@ -13,7 +13,11 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import os
+import platform
+import resource
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,3 +117,25 @@ def read_resolved_config(path: Path) -> dict[str, Any]:
     if not isinstance(loaded, dict):
         raise ValueError(f"{path}: not a YAML mapping")
     return loaded
+
+
+def machine() -> dict[str, Any]:
+    """Where a run computed, as metrics.json's ``machine``: host, platform, CPU count and thread settings.
+
+    ``torch_threads`` is what the run's floating-point sums were split over (it changes a long
+    run's numbers, README "Train"); ``omp_num_threads`` is the environment variable as set (None unset).
+    """
+    import torch
+
+    return {
+        "host": platform.node(), "platform": platform.platform(), "python": platform.python_version(),
+        "torch": torch.__version__, "cpu_count": os.cpu_count(), "torch_threads": torch.get_num_threads(),
+        "omp_num_threads": os.environ.get("OMP_NUM_THREADS"),
+        "cuda_device": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }  # fmt: skip
+
+
+def cpu_seconds() -> float:
+    """CPU time (user + system) of this process and of its finished children (data-loader workers) so far."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return time.process_time() + children.ru_utime + children.ru_stime
