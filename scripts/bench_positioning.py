@@ -35,7 +35,8 @@ import numpy as np
 from vloc_runtime.detection import Detector
 from vloc_runtime.formats import atomic_write_text, read_camera_yaml, read_markers_csv
 from vloc_runtime.model import load_onnx
-from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner, PositioningPipeline
+from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner
+from vloc_runtime.positioning_pipeline import PositioningPipeline
 
 from vloc_train.data.synth.markers import dataset_patterns
 

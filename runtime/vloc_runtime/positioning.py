@@ -40,13 +40,28 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import cv2
 import numpy as np
 
-from vloc_runtime.formats import CameraModel, FormatError, Marker
+from vloc_runtime.formats import CameraModel, Marker
 from vloc_runtime.geometry import rotation_to_quaternion
+
+# The marker image processing, the printed patterns and the observations live in their own
+# modules; their public names are re-exported here, where callers have always found them.
+from vloc_runtime.marker_observations import (
+    MarkerObservation,
+    observations_from_detections,
+    read_marker_labels,
+)
+from vloc_runtime.marker_patterns import decode_corner_shift, decode_marker, read_marker_patterns
+from vloc_runtime.marker_square import diagonal_intersection, refine_marker_quad, signed_area
+
+__all__ = [
+    "KEYPOINT_MODES", "STATUSES", "MarkerObservation", "MarkerPositioner", "PoseEstimate", "are_collinear",
+    "are_coplanar", "camera_centre", "decode_corner_shift", "decode_marker", "diagonal_intersection",
+    "observations_from_detections", "read_marker_labels", "read_marker_patterns", "refine_marker_quad",
+]  # fmt: skip
 
 # Levenberg-Marquardt stops after 20 steps or when the update is tiny (OpenCV's default, explicit).
 _LM_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 20, 1e-10)
@@ -73,17 +88,6 @@ STATUSES = (
     STATUS_BEHIND_GROUND,
     STATUS_INCONSISTENT,
 )
-
-
-@dataclass(frozen=True)
-class MarkerObservation:
-    """One marker in one image: its id, its box in pixels and, when known, its 5 keypoints (4 corners, centre)."""
-
-    marker_id: int
-    box_xyxy: np.ndarray
-    score: float = 1.0
-    keypoints: np.ndarray | None = None  # (5, 2) pixels, documented corner order, then the centre
-    detected_id: int | None = None  # the detector's class when the printed pattern showed another id
 
 
 @dataclass
@@ -129,357 +133,6 @@ def are_collinear(points: np.ndarray, tolerance: float = 1e-3) -> bool:
 def are_coplanar(points: np.ndarray, tolerance: float = 1e-6) -> bool:
     values = _spread(np.asarray(points, dtype=np.float64))
     return values.size < 3 or values[2] <= tolerance * max(values[0], 1e-12)
-
-
-def _signed_area(polygon: np.ndarray) -> float:
-    x, y = polygon[:, 0], polygon[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
-
-
-def _line_intersection(line_a: np.ndarray, line_b: np.ndarray) -> np.ndarray | None:
-    """Intersection of two lines given as (vx, vy, x0, y0)."""
-    (ax, ay, px, py), (bx, by, qx, qy) = line_a, line_b
-    determinant = ax * (-by) - ay * (-bx)
-    if abs(determinant) < 1e-9:
-        return None
-    s = ((qx - px) * (-by) - (qy - py) * (-bx)) / determinant
-    return np.array([px + s * ax, py + s * ay])
-
-
-def _fit_line(points: np.ndarray, distance: int) -> np.ndarray:
-    """``cv2.fitLine`` through ``points`` as ``[dx, dy, x0, y0]`` (float64), ``distance`` a ``cv2.DIST_*``."""
-    return cv2.fitLine(points.astype(np.float32), distance, 0, 0.01, 0.01).reshape(4).astype(np.float64)
-
-
-def _side_intersections(lines: Sequence[np.ndarray]) -> np.ndarray | None:
-    """(4, 2) corners of a quadrilateral from its four side lines: corner i lies on sides i - 1 and i.
-
-    None when two neighbouring sides are parallel.
-    """
-    corners = []
-    for index in range(4):
-        point = _line_intersection(lines[index - 1], lines[index])
-        if point is None:
-            return None
-        corners.append(point)
-    return np.asarray(corners)
-
-
-def diagonal_intersection(corners: np.ndarray) -> np.ndarray:
-    """The image of a planar square's centre: where its diagonals cross (projective, unlike the box centre)."""
-    c = np.asarray(corners, dtype=np.float64)
-    point = _line_intersection(np.r_[c[2] - c[0], c[0]], np.r_[c[3] - c[1], c[1]])
-    return c.mean(axis=0) if point is None else point
-
-
-def refine_marker_quad(
-    grey: np.ndarray,
-    box_xyxy: Sequence[float],
-    margin: float = 0.15,
-    camera: CameraModel | None = None,
-    sub_pixel: str = "edges",
-    max_margin: float = 0.4,
-) -> np.ndarray | None:
-    """The 4 image corners of the dark marker square inside ``box_xyxy`` (clockwise on screen), or None.
-
-    The order starts at an arbitrary corner: which physical corner is first is decided
-    by the caller from the pose geometry. With ``camera``, the sides are fitted as straight
-    lines in undistorted pixels (lens distortion bends them in the image) and the corners
-    are mapped back into the distorted image.
-    """
-    height, width = grey.shape[:2]
-    x0, y0, x1, y1 = (float(v) for v in box_xyxy)
-    pad_x, pad_y = margin * (x1 - x0) + 2, margin * (y1 - y0) + 2
-    left, top = max(int(math.floor(x0 - pad_x)), 0), max(int(math.floor(y0 - pad_y)), 0)
-    right, bottom = min(int(math.ceil(x1 + pad_x)), width), min(int(math.ceil(y1 + pad_y)), height)
-    if right - left < 8 or bottom - top < 8:
-        return None
-    roi = grey[top:bottom, left:right]
-    _, binary = cv2.threshold(roi, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
-    # The outer outline of the dark border; the white data cells inside are holes, ignored.
-    contours, _ = cv2.findContours(binary, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
-        return None
-    box_area = max((x1 - x0) * (y1 - y0), 1.0)
-
-    def inside_crop(candidate: np.ndarray) -> bool:
-        bx, by, bw, bh = cv2.boundingRect(candidate)
-        return bx > 0 and by > 0 and bx + bw < roi.shape[1] and by + bh < roi.shape[0]
-
-    # Ground darker than the threshold joins the black border into one blob that reaches the
-    # crop's edge; the marker, inside its white quiet zone, is the largest blob that does not.
-    enclosed = [c for c in contours if inside_crop(c) and cv2.contourArea(c) >= 0.25 * box_area]
-    contour = max(enclosed or contours, key=cv2.contourArea)
-    if cv2.contourArea(contour) < 0.25 * box_area:
-        return None
-    hull = cv2.convexHull(contour)
-    perimeter = cv2.arcLength(hull, True)
-    quad = None
-    for fraction in (0.02, 0.04, 0.06, 0.08, 0.1):
-        approx = cv2.approxPolyDP(hull, fraction * perimeter, True)
-        if len(approx) == 4:
-            quad = approx.reshape(4, 2).astype(np.float64)
-            break
-    if quad is None:
-        return None
-    offset = np.array([left, top], dtype=np.float64)
-    contour_points = contour.reshape(-1, 2).astype(np.float64)
-    distorted = camera is not None and bool(np.any(np.asarray(camera.distortion_coefficients) != 0))
-    if distorted:
-        contour_points = _undistort_pixels(contour_points + offset, camera) - offset
-        quad = _undistort_pixels(quad + offset, camera) - offset
-    quad = _fit_sides(contour_points, quad)
-    if quad is None:
-        return None
-    if distorted:
-        quad = _distort_pixels(quad + offset, camera) - offset
-    if _signed_area(quad) < 0:
-        quad = quad[::-1].copy()
-    roi_height, roi_width = roi.shape[:2]
-    inside = (
-        (quad[:, 0] >= 0) & (quad[:, 1] >= 0) & (quad[:, 0] <= roi_width - 1) & (quad[:, 1] <= roi_height - 1)
-    )
-    if not np.all(inside):
-        # The fitted square leaves its crop: the box cut the marker, or this is not its outline.
-        if margin < max_margin:
-            return refine_marker_quad(grey, box_xyxy, max_margin, camera, sub_pixel, max_margin)
-        return None
-    if sub_pixel == "edges":
-        edged = _refine_edges(roi.astype(np.float32), quad, camera if distorted else None, offset)
-        if edged is not None:
-            quad = edged
-    elif sub_pixel == "corners":
-        side = min(np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1))
-        window = int(np.clip(side / 8, 2, 6))
-        refined = cv2.cornerSubPix(
-            roi,
-            quad.reshape(-1, 1, 2).astype(np.float32),
-            (window, window),
-            (-1, -1),
-            (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.01),
-        ).reshape(4, 2)
-        # cornerSubPix can wander off on a blurred corner; keep the line-fit corner then.
-        moved = np.linalg.norm(refined - quad, axis=1)
-        quad = np.where((moved < 0.5 * window)[:, None], refined, quad)
-    # A box that cuts into the marker (detectors are a few pixels off) puts the fitted
-    # corners on the crop's edge; look again with a wider crop.
-    near_edge = (
-        ((quad[:, 0] < 1.5) & (left > 0)) | ((quad[:, 1] < 1.5) & (top > 0))
-        | ((quad[:, 0] > roi.shape[1] - 2.5) & (right < width)) | ((quad[:, 1] > roi.shape[0] - 2.5) & (bottom < height))
-    )  # fmt: skip
-    if near_edge.any() and margin < max_margin:
-        wider = refine_marker_quad(grey, box_xyxy, max_margin, camera, sub_pixel, max_margin)
-        if wider is not None:
-            return wider
-    return quad + np.array([left, top], dtype=np.float64)
-
-
-def _refine_edges(
-    roi: np.ndarray, quad: np.ndarray, camera: CameraModel | None, offset: np.ndarray
-) -> np.ndarray | None:
-    """Move each side onto the image edge: the mid-level crossing of intensity profiles across it.
-
-    The contour of a thresholded blob runs through the centres of its boundary pixels, about
-    half a pixel inside the true edge, and shifts further with the threshold. Sampling the
-    grey levels across each side and taking where they cross halfway between the dark border
-    and the white quiet zone locates the edge to a small fraction of a pixel. Lines are fitted
-    in undistorted pixels when ``camera`` is given.
-    """
-    starts, ends = quad, np.roll(quad, -1, axis=0)
-    lengths = np.linalg.norm(ends - starts, axis=1)
-    if lengths.min() < 6:
-        return None
-    directions = (ends - starts) / lengths[:, None]
-    normals = np.column_stack([-directions[:, 1], directions[:, 0]])
-    outward = np.sign(np.sum(normals * ((starts + ends) / 2 - quad.mean(axis=0)), axis=1))
-    normals *= np.where(outward == 0, 1.0, outward)[:, None]
-    # Stay within the black border (1/6 of the side) and the white quiet zone around it.
-    reach = float(np.clip(0.12 * lengths.min(), 1.5, 4.0))
-    steps = np.linspace(-reach, reach, int(round(2 * reach / 0.25)) + 1)
-    along = np.linspace(0.15, 0.85, max(6, int(lengths.mean() / 2)))
-    # All four sides in one remap: (4 sides, samples along, steps across).
-    bases = starts[:, None, :] + along[None, :, None] * (ends - starts)[:, None, :]
-    samples = bases[:, :, None, :] + steps[None, None, :, None] * normals[:, None, None, :]
-    count = len(along)
-    profiles = cv2.remap(
-        roi, samples[..., 0].reshape(4 * count, -1).astype(np.float32), samples[..., 1].reshape(4 * count, -1).astype(np.float32),
-        cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float64)  # fmt: skip
-    third = max(len(steps) // 3, 1)
-    dark = profiles[:, :third].mean(axis=1)
-    bright = profiles[:, -third:].mean(axis=1)
-    level = (dark + bright) / 2
-    above = profiles >= level[:, None]
-    first = np.argmax(above, axis=1)
-    # A clear dark-to-light step (not occluded, not glare) that starts dark.
-    usable = (bright - dark >= 20) & above.any(axis=1) & (first > 0)
-    rows = np.nonzero(usable)[0]
-    k = first[rows]
-    before, after = profiles[rows, k - 1], profiles[rows, k]
-    fraction = (level[rows] - before) / np.maximum(after - before, 1e-6)
-    shift = steps[k - 1] + fraction * (steps[k] - steps[k - 1])
-    side_of_row = rows // count
-    edge_points = bases.reshape(-1, 2)[rows] + shift[:, None] * normals[side_of_row]
-    if camera is not None and len(edge_points):
-        edge_points = _undistort_pixels(edge_points + offset, camera) - offset
-    lines = []
-    for side in range(4):
-        points = edge_points[side_of_row == side]
-        if len(points) < 3:
-            return None
-        lines.append(_fit_line(points, cv2.DIST_HUBER))
-    corners = _side_intersections(lines)
-    if corners is None:
-        return None
-    if camera is not None:
-        corners = _distort_pixels(corners + offset, camera) - offset
-    if np.max(np.linalg.norm(corners - quad, axis=1)) > 3.0:
-        return None  # the edges disagree with the outline: keep the outline
-    return corners
-
-
-def _undistort_pixels(points: np.ndarray, camera: CameraModel) -> np.ndarray:
-    """Distorted pixel coordinates -> ideal pinhole pixel coordinates of the same camera matrix."""
-    matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
-    undistorted = cv2.undistortPoints(
-        points.reshape(-1, 1, 2), matrix, camera.distortion_coefficients, None, None, matrix,
-        (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 20, 1e-6),
-    )  # fmt: skip
-    return undistorted.reshape(-1, 2)
-
-
-def _distort_pixels(points: np.ndarray, camera: CameraModel) -> np.ndarray:
-    matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
-    normalised = np.column_stack(
-        [(points[:, 0] - matrix[0, 2]) / matrix[0, 0], (points[:, 1] - matrix[1, 2]) / matrix[1, 1]]
-    )
-    rays = np.column_stack([normalised, np.ones(len(points))])
-    projected, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), matrix, camera.distortion_coefficients)
-    return projected.reshape(-1, 2)
-
-
-def _fit_sides(contour: np.ndarray, quad: np.ndarray) -> np.ndarray | None:
-    """Refit each side of ``quad`` as a least-squares line through the contour points near it."""
-    lines = []
-    for index in range(4):
-        start, end = quad[index], quad[(index + 1) % 4]
-        direction = end - start
-        length = float(np.linalg.norm(direction))
-        if length < 3:
-            return None
-        direction /= length
-        normal = np.array([-direction[1], direction[0]])
-        relative = contour - start
-        along = relative @ direction
-        across = np.abs(relative @ normal)
-        # Leave out the rounded ends near the corners; keep points hugging the side.
-        keep = (along > 0.15 * length) & (along < 0.85 * length) & (across < max(2.0, 0.05 * length))
-        if keep.sum() < 3:
-            lines.append(np.r_[direction, start])
-            continue
-        lines.append(_fit_line(contour[keep], cv2.DIST_L2))
-    corners = _side_intersections(lines)
-    if corners is None:
-        return None
-    if np.max(np.linalg.norm(corners - quad, axis=1)) > 0.25 * np.max(
-        np.linalg.norm(quad - quad.mean(axis=0), axis=1)
-    ):
-        return quad
-    return corners
-
-
-def read_marker_patterns(path: str | Path) -> dict[int, np.ndarray]:
-    """Marker id -> (N, N) data bits (1 = white) from a JSON file ``{"patterns": {"<id>": [[...], ...]}}``.
-
-    Row 0 is the marker's top edge, the one from its first corner to its second (the
-    documented corner order); the black border around the data cells is implied.
-    """
-    import json
-
-    path = Path(path)
-    if not path.is_file():
-        raise FormatError(path, "marker patterns file not found")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as error:
-        raise FormatError(path, f"not JSON ({error.msg})", error.lineno) from None
-    if not isinstance(data, dict) or not isinstance(data.get("patterns"), dict):
-        raise FormatError(path, 'expected {"patterns": {"<marker id>": [[0/1, ...], ...]}}')
-    patterns = {}
-    for key, rows in data["patterns"].items():
-        bits = np.asarray(rows)
-        if (
-            not key.isdigit()
-            or bits.ndim != 2
-            or bits.shape[0] != bits.shape[1]
-            or not np.isin(bits, (0, 1)).all()
-        ):
-            raise FormatError(path, f"pattern {key!r}: expected a marker id and a square grid of 0/1 bits")
-        patterns[int(key)] = bits.astype(np.uint8)
-    return patterns
-
-
-def _read_data_cells(grey: np.ndarray, quad: np.ndarray, n: int) -> np.ndarray | None:
-    """The n x n data cells inside ``quad`` read as bits (True = white), one (n, n) grid per corner labelling.
-
-    The black square is divided into (n + 2) x (n + 2) cells (border + n x n data bits) and
-    each data cell's centre is sampled through the homography of the labelling that starts at
-    ``quad[0]``. Starting at ``quad[k]`` instead turns the grid k quarter turns, so the other
-    labellings are rotations of the same samples. None when the cells show no contrast (a
-    small or blurred marker cannot be read).
-    """
-    cells = n + 2
-    canonical = np.float32([[0, 0], [cells, 0], [cells, cells], [0, cells]])
-    centres = np.array([[c + 1.5, r + 1.5] for r in range(n) for c in range(n)], dtype=np.float32).reshape(
-        -1, 1, 2
-    )
-    homography = cv2.getPerspectiveTransform(canonical, quad.astype(np.float32))
-    points = cv2.perspectiveTransform(centres, homography).reshape(-1, 2)
-    samples = cv2.remap(
-        grey, points[:, 0:1].astype(np.float32), points[:, 1:2].astype(np.float32), cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).reshape(n, n).astype(np.float64)  # fmt: skip
-    low, high = samples.min(), samples.max()
-    if high - low < 30:
-        return None
-    grid = samples > (low + high) / 2
-    return np.stack([np.rot90(grid, shift) for shift in range(4)])
-
-
-def decode_marker(grey: np.ndarray, quad: np.ndarray, patterns: dict[int, np.ndarray]) -> tuple[int, int] | None:
-    """(marker id, corner shift) read from the printed data cells inside ``quad``.
-
-    Every (id, labelling) pair is compared with the image; the answer is given only when one
-    pair matches clearly: at most 1 wrong bit, and every other pair at least 3 bits worse.
-    Patterns that are rotations of each other, small or blurred markers return None.
-    """
-    wrong_bits, ids, shifts = [], [], []
-    for n in sorted({bits.shape[0] for bits in patterns.values()}):
-        readings = _read_data_cells(grey, quad, n)
-        if readings is None:
-            continue
-        same_size = [marker_id for marker_id, bits in patterns.items() if bits.shape[0] == n]
-        expected = np.stack([patterns[marker_id].astype(bool) for marker_id in same_size])  # (P, n, n)
-        wrong = np.sum(readings[:, None] != expected[None], axis=(2, 3))  # (4 shifts, P)
-        wrong_bits.append(wrong.ravel())
-        ids.append(np.tile(same_size, 4))
-        shifts.append(np.repeat(np.arange(4), len(same_size)))
-    if not wrong_bits:
-        return None
-    wrong_all, ids_all, shifts_all = np.concatenate(wrong_bits), np.concatenate(ids), np.concatenate(shifts)
-    if len(wrong_all) < 2:
-        return None
-    order = np.lexsort((shifts_all, ids_all, wrong_all))
-    best, second = wrong_all[order[0]], wrong_all[order[1]]
-    if best <= 1 and second >= best + 3:
-        return int(ids_all[order[0]]), int(shifts_all[order[0]])
-    return None
-
-
-def decode_corner_shift(grey: np.ndarray, quad: np.ndarray, bits: np.ndarray) -> int | None:
-    """Which of ``quad``'s corners is the marker's first corner, read from its printed data cells (see decode_marker)."""
-    decoded = decode_marker(grey, quad, {0: bits})
-    return None if decoded is None else decoded[1]
 
 
 @dataclass(frozen=True)
@@ -665,7 +318,7 @@ class MarkerPositioner:
         # Hypothesise the labelling of the largest marker (4 choices); its pose alone predicts
         # the others' corners, which fixes their labelling; keep the hypothesis that fits best.
         # 4 solves instead of 4^k for k markers.
-        anchor = max(unordered, key=lambda i: abs(_signed_area(points[i].corners)))
+        anchor = max(unordered, key=lambda i: abs(signed_area(points[i].corners)))
         best, best_error = None, math.inf
         for anchor_shift in range(4):
             anchor_image = np.roll(points[anchor].corners, -anchor_shift, axis=0)
@@ -864,93 +517,3 @@ class MarkerPositioner:
                 kept.append(marker_points.marker.id)
             start += count
         return mask, kept
-
-
-def read_marker_labels(path: Path, image_width: int, image_height: int) -> list[MarkerObservation]:
-    """Ground-truth markers from a YOLO label file (``cls cx cy w h`` [+ ``x y v`` x 5]), in pixels.
-
-    Keypoints are kept only when all 5 are labelled and visible (v > 0).
-    """
-    path = Path(path)
-    if not path.is_file():
-        return []
-    observations = []
-    for number, text in enumerate(path.read_text().splitlines(), start=1):
-        fields = text.split()
-        if not fields:
-            continue
-        if len(fields) not in (5, 5 + 15):
-            raise FormatError(
-                path,
-                f"expected 5 values (cls cx cy w h) or 20 (+ x y v for 5 keypoints), found {len(fields)}",
-                number,
-            )
-        try:
-            values = [float(v) for v in fields]
-        except ValueError:
-            raise FormatError(path, f"non-numeric value in {text.strip()!r}", number) from None
-        if values[0] != int(values[0]) or values[0] < 0:
-            raise FormatError(path, f"class {fields[0]!r} is not a non-negative integer", number)
-        cx, cy, w, h = (
-            values[1] * image_width,
-            values[2] * image_height,
-            values[3] * image_width,
-            values[4] * image_height,
-        )
-        box = np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy + h / 2])
-        keypoints = None
-        if len(values) == 20:
-            triples = np.asarray(values[5:], dtype=np.float64).reshape(5, 3)
-            if np.all(triples[:, 2] > 0):
-                keypoints = triples[:, :2] * np.array([image_width, image_height])
-        observations.append(MarkerObservation(int(values[0]), box, 1.0, keypoints))
-    return observations
-
-
-def observations_from_detections(
-    boxes_xyxy: np.ndarray, scores: np.ndarray, class_ids: np.ndarray
-) -> list[MarkerObservation]:
-    """A detector's boxes (class id = marker id) as marker observations."""
-    return [
-        MarkerObservation(int(c), np.asarray(b, dtype=np.float64), float(s))
-        for b, s, c in zip(
-            np.asarray(boxes_xyxy).reshape(-1, 4),
-            np.asarray(scores).reshape(-1),
-            np.asarray(class_ids).reshape(-1),
-        )
-    ]
-
-
-class PositioningPipeline:
-    """Detector + PnP with the runtime's pipeline shape (preprocess / infer / postprocess), so each stage can be timed.
-
-    ``detector`` is a ``vloc_runtime.detection.Detector`` (anything with ``preprocess``,
-    ``infer``, ``postprocess`` whose result has ``boxes_xyxy``, ``scores``, ``class_ids``).
-    """
-
-    def __init__(self, detector, positioner: MarkerPositioner):
-        self.detector = detector
-        self.positioner = positioner
-
-    def preprocess(self, image_bgr: np.ndarray):
-        tensor, context = self.detector.preprocess(image_bgr)
-        return tensor, (context, image_bgr)
-
-    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
-        return self.detector.infer(tensor)
-
-    def detections(self, outputs: list[np.ndarray], context) -> list[MarkerObservation]:
-        detector_context, _ = context
-        result = self.detector.postprocess(outputs, detector_context)
-        return observations_from_detections(result.boxes_xyxy, result.scores, result.class_ids)
-
-    def locate(self, observations: Sequence[MarkerObservation], context) -> PoseEstimate:
-        _, image_bgr = context
-        return self.positioner.estimate(observations, image_bgr)
-
-    def postprocess(self, outputs: list[np.ndarray], context) -> PoseEstimate:
-        return self.locate(self.detections(outputs, context), context)
-
-    def __call__(self, image_bgr: np.ndarray) -> PoseEstimate:
-        tensor, context = self.preprocess(image_bgr)
-        return self.postprocess(self.infer(tensor), context)

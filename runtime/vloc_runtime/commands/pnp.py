@@ -41,16 +41,17 @@ from vloc_runtime.formats import (
     read_trajectory,
     write_tum,
 )
-from vloc_runtime.images import list_images, progress
+from vloc_runtime.images import list_images
 from vloc_runtime.positioning import (
     KEYPOINT_MODES,
     STATUSES,
     MarkerPositioner,
     PoseEstimate,
-    PositioningPipeline,
     read_marker_labels,
     read_marker_patterns,
 )
+from vloc_runtime.positioning_pipeline import PositioningPipeline
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
