@@ -186,7 +186,7 @@ def test_pose_below_the_ground_is_flagged() -> None:
     assert estimate.status == STATUS_BEHIND_GROUND and estimate.position[2] < 0
 
 
-def test_ransac_drops_a_marker_with_a_wrong_id() -> None:
+def test_consensus_drops_a_marker_with_a_wrong_id() -> None:
     pose = POSES[2]
     observations = project_observations(pose)
     wrong = observations[1]
@@ -196,7 +196,45 @@ def test_ransac_drops_a_marker_with_a_wrong_id() -> None:
     ]
     estimate = MarkerPositioner(CAMERA, MARKERS, keypoints="label-corners").estimate(swapped)
     assert estimate.status == STATUS_OK and 5 not in estimate.markers_used
-    assert estimate.method.startswith("RANSAC") and np.linalg.norm(estimate.position - pose[:3, 3]) < 1e-5
+    assert estimate.method.startswith("consensus+") and np.linalg.norm(estimate.position - pose[:3, 3]) < 1e-5
+
+
+def test_consensus_drops_a_marker_with_one_bad_corner_among_three() -> None:
+    """A covered corner (8 px off) among 3 markers: the other two agree on the true pose, that marker goes."""
+    pose = POSES[1]
+    observations = project_observations(pose, ids=[0, 2, 4])
+    bent = observations[1].keypoints.copy()
+    bent[2] += (6.0, -5.0)
+    observations[1] = MarkerObservation(2, observations[1].box_xyxy, 0.9, bent)
+    estimate = MarkerPositioner(CAMERA, MARKERS, keypoints="label-corners").estimate(observations)
+    assert estimate.status == STATUS_OK and estimate.markers_used == [0, 4]
+    assert np.linalg.norm(estimate.position - pose[:3, 3]) < 1e-5 and estimate.num_inliers == 10
+    # Every marker agreeing: the pose of all of them is kept as it is (no marker dropped).
+    clean = MarkerPositioner(CAMERA, MARKERS, keypoints="label-corners").estimate(project_observations(pose))
+    assert clean.method == "SOLVEPNP_IPPE+LM" and clean.markers_used == sorted(MARKERS)
+
+
+def test_box_centres_keep_ransac_for_a_wrong_id() -> None:
+    """One point per marker: RANSAC over the marker centres still drops the misplaced one."""
+    pose = POSES[0]
+    observations = [
+        MarkerObservation(o.marker_id, np.r_[o.keypoints[4] - 5, o.keypoints[4] + 5]) for o in project_observations(pose)
+    ]
+    observations[1] = MarkerObservation(5, observations[1].box_xyxy)
+    observations = [o for i, o in enumerate(observations) if o.marker_id != 5 or i == 1]
+    estimate = MarkerPositioner(CAMERA, MARKERS, keypoints="box-centre").estimate(observations)
+    assert estimate.status == STATUS_OK and estimate.method.startswith("RANSAC+") and 5 not in estimate.markers_used
+
+
+def test_a_marker_cut_by_the_image_border_gives_no_square() -> None:
+    """The outline of a cut marker runs along the border: its polygon's corners there are not the marker's."""
+    grey = np.full((120, 160), 200, np.uint8)
+    inside = np.array([[60, 30], [100, 30], [100, 70], [60, 70]], np.int32)
+    cv2.fillConvexPoly(grey, inside, 10)
+    assert refine_marker_quad(grey, [60, 30, 100, 70]) is not None
+    cut = np.array([[-20, 40], [25, 40], [25, 85], [-20, 85]], np.int32)
+    cv2.fillConvexPoly(grey, cut, 10)
+    assert refine_marker_quad(grey, [0, 40, 25, 85]) is None
 
 
 def render_markers(pose: np.ndarray, camera: CameraModel, seed: int = 0) -> np.ndarray:

@@ -99,6 +99,16 @@ def refine_marker_quad(
     contour = max(enclosed or contours, key=cv2.contourArea)
     if cv2.contourArea(contour) < 0.25 * box_area:
         return None
+    # A marker cut by the image border: its outline runs along the border there, and the
+    # polygon's corners on it are not the marker's corners (they lie outside the image).
+    touches = contour.reshape(-1, 2) + np.array([left, top])
+    if (
+        touches[:, 0].min() <= 0
+        or touches[:, 1].min() <= 0
+        or touches[:, 0].max() >= width - 1
+        or touches[:, 1].max() >= height - 1
+    ):
+        return None
     hull = cv2.convexHull(contour)
     perimeter = cv2.arcLength(hull, True)
     quad = None

@@ -136,11 +136,26 @@ def are_coplanar(points: np.ndarray, tolerance: float = 1e-6) -> bool:
 
 
 @dataclass(frozen=True)
-class _MarkerPoints:
+class MarkerKeypoints:
+    """One marker's image points: its centre and, when its square was found, its 4 corners."""
+
     marker: Marker
     centre: np.ndarray  # (2,)
     corners: np.ndarray | None  # (4, 2) clockwise on screen, first corner unknown (refined) or known (labels)
     corners_ordered: bool
+
+
+@dataclass
+class FrameKeypoints:
+    """One frame's keypoints, the output of :meth:`MarkerPositioner.frame_keypoints` and the input of the solver.
+
+    ``status`` is set when the frame ends before PnP (no markers, only unknown ids).
+    """
+
+    points: list[MarkerKeypoints]
+    unknown_marker_ids: list[int]
+    note: str = ""
+    status: str | None = None
 
 
 class MarkerPositioner:
@@ -158,6 +173,7 @@ class MarkerPositioner:
         max_reprojection_px: float = 3.0,
         patterns: dict[int, np.ndarray] | None = None,
         identify_markers: bool = True,
+        consensus_hypotheses: int = 4,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -175,6 +191,8 @@ class MarkerPositioner:
         # With patterns, a detection's marker id is read from its bits where they are legible:
         # a detector that confuses two markers then costs nothing (its class is kept otherwise).
         self.identify_markers = identify_markers
+        # How many single-marker poses (largest markers first) the consensus tries besides the pose of all.
+        self.consensus_hypotheses = consensus_hypotheses
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
@@ -199,7 +217,7 @@ class MarkerPositioner:
         observation: MarkerObservation,
         grey: np.ndarray | None,
         square: tuple[np.ndarray | None, int | None] | None = None,
-    ) -> _MarkerPoints:
+    ) -> MarkerKeypoints:
         """``square``: the refined square and corner shift :meth:`_identify` found (None: not looked for yet)."""
         marker = self.markers[observation.marker_id]
         box = np.asarray(observation.box_xyxy, dtype=np.float64)
@@ -210,7 +228,7 @@ class MarkerPositioner:
                     "keypoints='label-corners' needs observations with keypoints (ground-truth labels)"
                 )
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
-            return _MarkerPoints(marker, keypoints[4], keypoints[:4], True)
+            return MarkerKeypoints(marker, keypoints[4], keypoints[:4], True)
         if self.keypoints == "refined" and grey is not None:
             quad, shift = square if square is not None else (refine_marker_quad(grey, box, camera=self.camera), None)
             if quad is not None:
@@ -218,11 +236,11 @@ class MarkerPositioner:
                     bits = self.patterns.get(marker.id)
                     shift = decode_corner_shift(grey, quad, bits) if bits is not None else None
                 if shift is not None:
-                    return _MarkerPoints(
+                    return MarkerKeypoints(
                         marker, diagonal_intersection(quad), np.roll(quad, -shift, axis=0), True
                     )
-                return _MarkerPoints(marker, diagonal_intersection(quad), quad, False)
-        return _MarkerPoints(marker, box_centre, None, False)
+                return MarkerKeypoints(marker, diagonal_intersection(quad), quad, False)
+        return MarkerKeypoints(marker, box_centre, None, False)
 
     # ---- PnP ---------------------------------------------------------------------
 
@@ -281,7 +299,7 @@ class MarkerPositioner:
 
     @staticmethod
     def _correspondences(
-        points: Sequence[_MarkerPoints], shifts: Sequence[int]
+        points: Sequence[MarkerKeypoints], shifts: Sequence[int]
     ) -> tuple[np.ndarray, np.ndarray]:
         world, image = [], []
         for marker_points, shift in zip(points, shifts):
@@ -292,7 +310,7 @@ class MarkerPositioner:
                 image.append(np.roll(marker_points.corners, -shift, axis=0))
         return np.vstack(world).astype(np.float64), np.vstack(image).astype(np.float64)
 
-    def _choose_corner_shifts(self, points: list[_MarkerPoints]) -> list[int] | None:
+    def _choose_corner_shifts(self, points: list[MarkerKeypoints]) -> list[int] | None:
         """Which detected corner is the marker's first (top-left) corner, for each marker with unordered corners."""
         unordered = [i for i, p in enumerate(points) if p.corners is not None and not p.corners_ordered]
         shifts = [0] * len(points)
@@ -349,9 +367,19 @@ class MarkerPositioner:
     def estimate(
         self, observations: Sequence[MarkerObservation], image_bgr: np.ndarray | None = None
     ) -> PoseEstimate:
-        """Pose from one frame's marker observations (``image_bgr`` is needed for ``refined`` keypoints)."""
+        """Pose from one frame's marker observations (``image_bgr`` is needed for ``refined`` keypoints).
+
+        The same as ``solve_frame(frame_keypoints(observations, image_bgr))``: the two stages can be
+        timed (or run on different threads) separately.
+        """
+        return self.solve_frame(self.frame_keypoints(observations, image_bgr))
+
+    def frame_keypoints(
+        self, observations: Sequence[MarkerObservation], image_bgr: np.ndarray | None = None
+    ) -> FrameKeypoints:
+        """The keypoint stage: each known marker's image points (refined squares, ids read from the bits)."""
         if not observations:
-            return PoseEstimate(STATUS_NO_MARKERS, message="no markers detected")
+            return FrameKeypoints([], [], "no markers detected", STATUS_NO_MARKERS)
         grey = None
         if image_bgr is not None and self.keypoints == "refined":
             grey = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY) if image_bgr.ndim == 3 else image_bgr
@@ -371,12 +399,19 @@ class MarkerPositioner:
                     by_id[observation.marker_id] = (observation, square)
         note = f"marker id(s) {unknown} not in markers.csv; ignored" if unknown else ""
         if not by_id:
-            return PoseEstimate(STATUS_UNKNOWN_MARKER, message=note, unknown_marker_ids=unknown)
+            return FrameKeypoints([], unknown, note, STATUS_UNKNOWN_MARKER)
         points = [self._marker_points(by_id[i][0], grey, by_id[i][1]) for i in sorted(by_id)]
-        used = [p.marker.id for p in points]
         relabelled = [f"{by_id[i][0].detected_id}->{i}" for i in sorted(by_id) if by_id[i][0].detected_id is not None]
         if relabelled:
             note = "; ".join(t for t in (note, f"marker id read from its pattern: {', '.join(relabelled)}") if t)
+        return FrameKeypoints(points, unknown, note)
+
+    def solve_frame(self, frame: FrameKeypoints) -> PoseEstimate:
+        """The PnP stage: the camera pose from one frame's keypoints (:meth:`frame_keypoints`)."""
+        if frame.status is not None:
+            return PoseEstimate(frame.status, message=frame.note, unknown_marker_ids=frame.unknown_marker_ids)
+        points, note, unknown = frame.points, frame.note, frame.unknown_marker_ids
+        used = [p.marker.id for p in points]
 
         def degenerate(status: str, message: str) -> PoseEstimate:
             text = "; ".join(t for t in (message, note) if t)
@@ -394,24 +429,130 @@ class MarkerPositioner:
             return degenerate(STATUS_TOO_FEW_POINTS, f"{len(world)} usable point(s), need {self.min_points}")
         if are_collinear(world):
             return degenerate(STATUS_COLLINEAR, f"the {len(points)} markers' points lie on one line")
+        owners = np.concatenate([np.full(1 + (0 if p.corners is None else 4), p.marker.id) for p in points])
 
+        if any(p.corners is not None for p in points):
+            # Markers with corners: each one alone fixes a pose, so markers are checked against
+            # each other (consensus) instead of points by RANSAC and markers by leave-one-out.
+            found = self._marker_consensus(points, world, image, owners)
+            if found is None:
+                return degenerate(STATUS_PNP_FAILED, "no pose from any marker or from all of them")
+            inlier_mask, solved = found
+            used = [i for i in used if inlier_mask[owners == i].any()]
+            method_prefix = "consensus+" if not inlier_mask.all() else ""
+        else:
+            found = self._centres_with_outlier_checks(points, world, image, owners, used)
+            if isinstance(found, PoseEstimate):
+                return degenerate(found.status, found.message)
+            inlier_mask, solved, used, method_prefix = found
+        world_in, image_in = world[inlier_mask], image[inlier_mask]
+        rvec, tvec, method = solved
+        error = self._reprojection_rms(world_in, image_in, rvec, tvec)
+        position = camera_centre(rvec, tvec)
+        rotation, _ = cv2.Rodrigues(rvec.reshape(3, 1))
+        estimate = PoseEstimate(
+            STATUS_OK,
+            position=position,
+            quaternion=rotation_to_quaternion(rotation.T),
+            rvec=rvec,
+            tvec=tvec,
+            markers_used=used,
+            num_points=len(world),
+            num_inliers=int(inlier_mask.sum()),
+            reprojection_error_px=error,
+            method=method_prefix + method,
+            message=note,
+            unknown_marker_ids=unknown,
+        )
+        if error > self.max_reprojection_px:
+            estimate.status = STATUS_INCONSISTENT
+            estimate.message = "; ".join(
+                t
+                for t in (
+                    f"reprojection RMS {error:.2f} px > {self.max_reprojection_px} px: keypoints disagree",
+                    note,
+                )
+                if t
+            )
+        if not self._physically_valid(world_in, rvec.reshape(3, 1), tvec.reshape(3, 1)):
+            estimate.status = STATUS_BEHIND_GROUND
+            estimate.message = "; ".join(
+                t for t in ("pose puts the camera below the ground or the markers behind it", note) if t
+            )
+        return estimate
+
+    def _marker_consensus(
+        self, points: list[MarkerKeypoints], world: np.ndarray, image: np.ndarray, owners: np.ndarray
+    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, str]] | None:
+        """(inlier point mask, LM-refined pose) of the largest set of markers that agree on one pose.
+
+        Hypotheses: the pose of all points, then the pose of each of the ``consensus_hypotheses``
+        largest markers with corners alone. Each is re-solved from the markers it explains (every
+        point of a marker within ``outlier_marker_px``) until that set stops changing; the set with
+        the most markers wins (then the lower RMS). When all markers already agree with the pose of
+        all points, the others are not tried: the usual frame costs one solve and one projection,
+        however many markers it has. A marker whose corners are wrong (cut by the image border,
+        partly covered, misread) disagrees with the others and is left out.
+        """
+        marker_ids = np.array([p.marker.id for p in points])
+        blocks = owners[:, None] == marker_ids[None, :]  # (points, markers)
+        with_corners = [k for k, p in enumerate(points) if p.corners is not None]
+        by_size = sorted(with_corners, key=lambda k: -abs(signed_area(points[k].corners)))
+        hypotheses = [np.ones(len(world), dtype=bool)] + [blocks[:, k] for k in by_size[: self.consensus_hypotheses]]
+        best: tuple[int, float, np.ndarray, tuple] | None = None
+        for number, hypothesis in enumerate(hypotheses):
+            if hypothesis.sum() < self.min_points:
+                continue
+            solved = self._solve(world[hypothesis], image[hypothesis], refine=False)
+            mask = None  # the markers that agree with ``solved`` (which was solved from them)
+            for _ in range(4):
+                if solved is None:
+                    break
+                residual = np.linalg.norm(self._project(world, solved[0], solved[1]) - image, axis=1)
+                worst_per_marker = np.where(blocks, residual[:, None], 0.0).max(axis=0)
+                inliers = blocks[:, worst_per_marker <= self.outlier_marker_px].any(axis=1)
+                if inliers.sum() < self.min_points or are_collinear(world[inliers]):
+                    break
+                if mask is not None and np.array_equal(inliers, mask):
+                    break
+                mask, solved = inliers, self._solve(world[inliers], image[inliers], refine=False)
+            if solved is None or mask is None:
+                continue
+            count = int(blocks[mask].any(axis=0).sum())
+            rms = self._reprojection_rms(world[mask], image[mask], solved[0], solved[1])
+            if best is None or (count, -rms) > (best[0], -best[1]):
+                best = (count, rms, mask, solved)
+            if number == 0 and count == len(points):
+                break  # every marker agrees with the pose of all of them
+        if best is None:
+            return None
+        mask = best[2]
+        final = self._solve(world[mask], image[mask])
+        return (mask, final) if final is not None else None
+
+    def _centres_with_outlier_checks(
+        self, points: list[MarkerKeypoints], world: np.ndarray, image: np.ndarray, owners: np.ndarray, used: list[int]
+    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, str], list[int], str] | PoseEstimate:
+        """One point per marker (box centres): RANSAC from ``ransac_min_markers`` on, then leave-one-out.
+
+        Returns (inlier mask, pose, markers used, method prefix), or a PoseEstimate with the failure status.
+        """
         inlier_mask = np.ones(len(world), dtype=bool)
         method_prefix = ""
         if len(points) >= self.ransac_min_markers:
-            inlier_mask, used = self._ransac_markers(points, shifts, world, image)
+            inlier_mask, used = self._ransac_markers(points, [0] * len(points), world, image)
             method_prefix = "RANSAC+"
             if inlier_mask is None:
-                return degenerate(STATUS_PNP_FAILED, "RANSAC found no consistent marker set")
+                return PoseEstimate(STATUS_PNP_FAILED, message="RANSAC found no consistent marker set")
         world_in, image_in = world[inlier_mask], image[inlier_mask]
         if len(world_in) < self.min_points or are_collinear(world_in):
-            return degenerate(STATUS_TOO_FEW_POINTS, "too few consistent points after RANSAC")
+            return PoseEstimate(STATUS_TOO_FEW_POINTS, message="too few consistent points after RANSAC")
         solved = self._solve(world_in, image_in)
         if solved is None:
-            return degenerate(STATUS_PNP_FAILED, "solvePnP found no solution")
-        # A marker whose keypoints disagree with the others (an occluder fused with its border,
-        # a misread box) is dropped and the pose solved again, also below the RANSAC count:
-        # each marker is checked against the pose of all the others (leave one out).
-        owners = np.concatenate([np.full(1 + (0 if p.corners is None else 4), p.marker.id) for p in points])
+            return PoseEstimate(STATUS_PNP_FAILED, message="solvePnP found no solution")
+        # A marker that disagrees with the others (a misread box) is dropped and the pose solved
+        # again, also below the RANSAC count: each marker is checked against the pose of all the
+        # others (leave one out).
         for _ in range(2):
             kept_ids = sorted(set(owners[inlier_mask].tolist()))
             # Markers that agree to within a pixel need no check (and it costs a solve per marker).
@@ -449,44 +590,10 @@ class MarkerPositioner:
             solved = final
             used = [i for i in used if i != worst]
             method_prefix += "drop+"
-        world_in, image_in = world[inlier_mask], image[inlier_mask]
-        rvec, tvec, method = solved
-        error = self._reprojection_rms(world_in, image_in, rvec, tvec)
-        position = camera_centre(rvec, tvec)
-        rotation, _ = cv2.Rodrigues(rvec.reshape(3, 1))
-        estimate = PoseEstimate(
-            STATUS_OK,
-            position=position,
-            quaternion=rotation_to_quaternion(rotation.T),
-            rvec=rvec,
-            tvec=tvec,
-            markers_used=used,
-            num_points=len(world),
-            num_inliers=int(inlier_mask.sum()),
-            reprojection_error_px=error,
-            method=method_prefix + method,
-            message=note,
-            unknown_marker_ids=unknown,
-        )
-        if error > self.max_reprojection_px:
-            estimate.status = STATUS_INCONSISTENT
-            estimate.message = "; ".join(
-                t
-                for t in (
-                    f"reprojection RMS {error:.2f} px > {self.max_reprojection_px} px: keypoints disagree",
-                    note,
-                )
-                if t
-            )
-        if not self._physically_valid(world_in, rvec.reshape(3, 1), tvec.reshape(3, 1)):
-            estimate.status = STATUS_BEHIND_GROUND
-            estimate.message = "; ".join(
-                t for t in ("pose puts the camera below the ground or the markers behind it", note) if t
-            )
-        return estimate
+        return inlier_mask, solved, used, method_prefix
 
     def _ransac_markers(
-        self, points: list[_MarkerPoints], shifts: list[int], world: np.ndarray, image: np.ndarray
+        self, points: list[MarkerKeypoints], shifts: list[int], world: np.ndarray, image: np.ndarray
     ) -> tuple[np.ndarray | None, list[int]]:
         """Inlier mask over points and the ids of the markers kept; a marker stays only if its centre is an inlier."""
         ok, _, _, inliers = cv2.solvePnPRansac(
