@@ -161,3 +161,58 @@ def test_one_assignment_over_all_classes_equals_the_per_class_assignments():
             continue
         expected = sum(iou for _, _, iou in paired_ious(a, b)) / max(len(a), len(b))
         assert object_similarity(a, b, tolerance=20) == pytest.approx(expected, abs=1e-12)
+
+
+def _random_frames(rng, names, count, max_objects, copies_of=None):
+    frames = []
+    for _ in range(count):
+        if copies_of is not None and rng.random() < 0.5:
+            # a jittered copy (same signature, nearby boxes) with sometimes one object dropped or added
+            source = copies_of[int(rng.integers(len(copies_of)))]
+            rows = [(n, (b[0] + b[2]) / 2000, (b[1] + b[3]) / 2000, (b[2] - b[0]) / 1000, (b[3] - b[1]) / 1000)
+                    for n, b in zip(source.class_names, source.boxes)]
+            rows = [(n, cx + rng.normal(0, 0.02), cy + rng.normal(0, 0.02), w, h) for n, cx, cy, w, h in rows]
+            if len(rows) > 1 and rng.random() < 0.3:
+                rows.pop(int(rng.integers(len(rows))))
+            if rng.random() < 0.3:
+                rows.append((str(rng.choice(names)), *rng.uniform(0.1, 0.9, 2), *rng.uniform(0.05, 0.3, 2)))
+            rng.shuffle(rows)
+        else:
+            n = int(rng.integers(1, max_objects + 1))
+            rows = [(str(rng.choice(names)), *rng.uniform(0.1, 0.9, 2), *rng.uniform(0.05, 0.3, 2)) for _ in range(n)]
+        frames.append(place_objects(frame(rows), LIBRARY))
+    return frames
+
+
+@pytest.mark.parametrize("tolerance, align", [(0, False), (1, False), (0, True), (1, True), (2, True)])
+def test_the_signature_index_decides_as_the_exhaustive_rule(tolerance, align):
+    """best_match (signature index, batched scores) == best_match_exhaustive (object_similarity one by one)."""
+    rng = np.random.default_rng(11 + tolerance + 10 * align)
+    names = ["sofa", "chair", "lamp"]  # few classes: many equal signatures, blocks of several boxes
+    keys = _random_frames(rng, names, 60, 6)
+    keys += [keys[3], keys[7]]  # duplicates: a tie, the earliest key frame must win
+    queries = _random_frames(rng, names, 80, 6, copies_of=keys)
+    detector = ObjectLoopDetector(LIBRARY, 0.8, tolerance, align, [(10 + i, k) for i, k in enumerate(keys)])
+    compared = 0
+    for query in queries:
+        fast, reference = detector.best_match(query), detector.best_match_exhaustive(query)
+        assert fast[0] == reference[0] and fast[1] == reference[1]  # bit for bit
+        compared += fast[0] >= 0
+    assert compared > 40
+
+
+def test_the_index_solves_large_blocks_and_follows_the_keyframe_list():
+    """Classes with many boxes (beyond the exhaustive pairings) go through the bound and the solver; the index
+    follows key frames that process() appends, as the exhaustive rule does."""
+    rng = np.random.default_rng(3)
+    base = [("chair", *rng.uniform(0.1, 0.9, 2), 0.1, 0.1) for _ in range(7)] + [("sofa", 0.5, 0.5, 0.3, 0.2)]
+    keys = []
+    for _ in range(30):
+        keys.append(place_objects(frame([(n, cx + rng.normal(0, 0.03), cy + rng.normal(0, 0.03), w, h)
+                                         for n, cx, cy, w, h in base]), LIBRARY))
+    fast, slow = ObjectLoopDetector(LIBRARY, 0.9), ObjectLoopDetector(LIBRARY, 0.9)
+    for position, key in enumerate(keys):
+        a, b = fast.process(position, key), slow.process(position, key)
+        assert a == b
+        assert slow.best_match_exhaustive(key) == fast.best_match(key)
+    assert len(fast.keyframes) == len(slow.keyframes) > 1

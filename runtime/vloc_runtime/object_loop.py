@@ -22,6 +22,14 @@ Options that go beyond the paper, each measured against it (``scripts/object_loo
   pairs, similarity with 3-4, translation with 2, none with 1): one that the pairs pin down
   exactly would map any layout onto any other and make every same-signature frame a match.
 - fusion with the Siamese distance: :func:`fused_similarity`.
+
+Speed: :meth:`ObjectLoopDetector.best_match` does not score key frames one by one. A
+:class:`_KeyframeIndex` groups them by signature, finds the comparable groups from the class
+counts in one array operation, and scores a whole group at once (one IoU tensor; per class a
+single box is a max, a few boxes an exhaustive search over the pairings, more an upper bound
+that skips the solver for key frames that cannot win). The near-best key frames are then scored
+again by :func:`object_similarity`, so decisions and similarities are exactly those of the
+key-frame-by-key-frame rule (:meth:`ObjectLoopDetector.best_match_exhaustive`; tests compare them).
 """
 
 from __future__ import annotations
@@ -29,7 +37,8 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
+from itertools import permutations
 
 import cv2
 import numpy as np
@@ -74,6 +83,17 @@ class FrameObjects:
     @cached_property
     def signature(self) -> str:
         return ",".join(f"{name}:{self.counts[name]}" for name in sorted(self.counts))
+
+    @cached_property
+    def class_blocks(self) -> tuple[np.ndarray, dict[str, slice]]:
+        """(order, blocks): ``order`` sorts the objects by class name (stable); ``blocks[name]`` is that
+        class's slice of the sorted objects. Frames of one signature share the blocks."""
+        order = np.argsort(self.names_array, kind="stable") if len(self) else np.zeros(0, dtype=np.intp)
+        blocks, start = {}, 0
+        for name in sorted(self.counts):
+            blocks[name] = slice(start, start + self.counts[name])
+            start += self.counts[name]
+        return order, blocks
 
 
 def place_objects(objects: FrameObjects, library: SemanticLibrary) -> FrameObjects:
@@ -234,7 +254,22 @@ class ObjectLoopDetector:
             raise InputError(f"signature tolerance must be >= 0, got {self.tolerance}")
 
     def best_match(self, objects: FrameObjects) -> tuple[int, float]:
-        """(key frame, similarity) of the most similar comparable key frame, (-1, 0.0) when none."""
+        """(key frame, similarity) of the most similar comparable key frame, (-1, 0.0) when none.
+
+        The earliest key frame wins a tie. Same result as :meth:`best_match_exhaustive`, computed
+        through a signature index over the key frames (see the module docstring).
+        """
+        if len(objects) == 0 or not self.keyframes:
+            return -1, 0.0
+        index = self.__dict__.get("_index")
+        if index is None or not index.covers(self.keyframes):
+            index = self.__dict__["_index"] = _KeyframeIndex(self.keyframes)
+        else:
+            index.extend(self.keyframes)
+        return index.best_match(objects, self.tolerance, self.align)
+
+    def best_match_exhaustive(self, objects: FrameObjects) -> tuple[int, float]:
+        """:meth:`best_match` by scoring every comparable key frame with :func:`object_similarity` (the reference)."""
         best_frame, best = -1, 0.0
         if len(objects) == 0:
             return best_frame, best
@@ -262,3 +297,288 @@ def scores_against(
     """Object similarity of ``query`` to each of ``keyframes`` (NaN where not comparable), for PR curves."""
     return np.array([np.nan if (score := object_similarity(keyframe, query, tolerance, align)) is None else score
                      for keyframe in keyframes], dtype=np.float64)
+
+
+# ---- the signature index behind ObjectLoopDetector.best_match -------------------------------------------------
+
+# Fast scores are the exact optimum summed in another order: within this of the best they are re-scored exactly.
+_RESCORE_MARGIN = 1e-9
+# Blocks whose pairings number at most this are searched exhaustively (all key frames at once); larger ones
+# go to linear_sum_assignment, key frame by key frame, only where an upper bound says the key frame could win.
+_MAX_PAIRINGS = 120
+
+
+def _batched_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """IoU of (K, N, 4) x (M, 4) xyxy boxes -> (K, N, M): :func:`vloc_runtime.detection.box_iou` per key frame."""
+    top_left = np.maximum(boxes_a[:, :, None, :2], boxes_b[None, None, :, :2])
+    bottom_right = np.minimum(boxes_a[:, :, None, 2:], boxes_b[None, None, :, 2:])
+    intersection = np.clip(bottom_right - top_left, 0, None).prod(-1)
+    area_a = np.prod(np.clip(boxes_a[..., 2:] - boxes_a[..., :2], 0, None), -1)
+    area_b = np.prod(np.clip(boxes_b[:, 2:] - boxes_b[:, :2], 0, None), -1)
+    return intersection / np.maximum(area_a[:, :, None] + area_b[None, None, :] - intersection, 1e-12)
+
+
+@cache
+def _pairings(rows: int, columns: int) -> np.ndarray:
+    """Every one-to-one pairing of min(rows, columns) objects as (pairings, rows, columns) 0/1 masks."""
+    small, large = min(rows, columns), max(rows, columns)
+    choices = np.array(list(permutations(range(large), small)), dtype=np.intp).reshape(-1, small)
+    masks = np.zeros((len(choices), small, large), dtype=np.float64)
+    masks[np.arange(len(choices))[:, None], np.arange(small)[None, :], choices] = 1.0
+    return masks if rows <= columns else masks.transpose(0, 2, 1)
+
+
+def _pairing_count(rows: int, columns: int) -> int:
+    small, large = min(rows, columns), max(rows, columns)
+    count = 1
+    for value in range(large - small + 1, large + 1):
+        count *= value
+    return count
+
+
+def _block_optimum(block: np.ndarray, maximize: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """Optimal pairing value per key frame of a (K, n, m) block, and the pairing index (None for 1 x m / n x 1).
+
+    Returns (values (K,), choice): ``choice`` is (K,) indices into :func:`_pairings` (n, m), or None when
+    one side has a single box (the pairing is then the arg-optimum over the other side).
+    """
+    _, rows, columns = block.shape
+    if rows == 1 or columns == 1:
+        flat = block.reshape(len(block), -1)
+        return (flat.max(axis=1) if maximize else flat.min(axis=1)), None
+    totals = np.einsum("knm,pnm->kp", block, _pairings(rows, columns))
+    choice = totals.argmax(axis=1) if maximize else totals.argmin(axis=1)
+    return totals[np.arange(len(block)), choice], choice
+
+
+def _unique_optimum(block: np.ndarray, maximize: bool) -> np.ndarray:
+    """(K,) True where a small block's optimal pairing is unique (beyond rounding), so any solver finds it."""
+    _, rows, columns = block.shape
+    if rows == 1 or columns == 1:
+        totals = block.reshape(len(block), -1)
+    else:
+        totals = np.einsum("knm,pnm->kp", block, _pairings(rows, columns))
+    if totals.shape[1] < 2:
+        return np.ones(len(block), dtype=bool)
+    ordered = np.sort(totals, axis=1)
+    gap = ordered[:, -1] - ordered[:, -2] if maximize else ordered[:, 1] - ordered[:, 0]
+    return gap > _RESCORE_MARGIN * 1e3
+
+
+class _SignatureGroup:
+    """Key frames of one signature: their list positions and their boxes sorted by class, stacked (K, N, 4)."""
+
+    def __init__(self, objects: FrameObjects) -> None:
+        self.blocks = objects.class_blocks[1]
+        self.size = len(objects)
+        self.positions: list[int] = []
+        self.frames: list[FrameObjects] = []
+        self._boxes: list[np.ndarray] = []
+        self._stacked: np.ndarray | None = None
+
+    def add(self, position: int, objects: FrameObjects) -> None:
+        self.positions.append(position)
+        self.frames.append(objects)
+        self._boxes.append(objects.boxes[objects.class_blocks[0]])
+        self._stacked = None
+
+    @property
+    def boxes(self) -> np.ndarray:
+        if self._stacked is None:
+            self._stacked = np.stack(self._boxes)
+        return self._stacked
+
+
+class _KeyframeIndex:
+    """Key frames grouped by signature, with a count matrix to find the comparable groups of a query at once."""
+
+    def __init__(self, keyframes: Sequence[tuple[int, FrameObjects]]) -> None:
+        self.entries: list[tuple[int, FrameObjects]] = []
+        self.groups: dict[str, _SignatureGroup] = {}
+        self.classes: dict[str, int] = {}
+        self._counts: np.ndarray | None = None  # (groups, classes), rows in self.groups order
+        self.extend(keyframes)
+
+    def covers(self, keyframes: Sequence[tuple[int, FrameObjects]]) -> bool:
+        """True when ``keyframes`` starts with the indexed key frames (the detector only ever appends)."""
+        count = len(self.entries)
+        return len(keyframes) >= count and all(keyframes[i] is self.entries[i] for i in {0, count - 1} if count)
+
+    def extend(self, keyframes: Sequence[tuple[int, FrameObjects]]) -> None:
+        for position in range(len(self.entries), len(keyframes)):
+            entry = keyframes[position]
+            self.entries.append(entry)
+            objects = entry[1]
+            if len(objects) == 0:
+                continue  # nothing compares with an empty frame
+            group = self.groups.get(objects.signature)
+            if group is None:
+                group = self.groups[objects.signature] = _SignatureGroup(objects)
+                for name in group.blocks:
+                    self.classes.setdefault(name, len(self.classes))
+                self._counts = None
+            group.add(position, objects)
+
+    def _count_matrix(self) -> np.ndarray:
+        if self._counts is None:
+            counts = np.zeros((len(self.groups), len(self.classes)), dtype=np.int64)
+            for row, group in enumerate(self.groups.values()):
+                for name, block in group.blocks.items():
+                    counts[row, self.classes[name]] = block.stop - block.start
+            self._counts = counts
+        return self._counts
+
+    def comparable_groups(self, query: FrameObjects, tolerance: int) -> list[_SignatureGroup]:
+        if tolerance == 0:
+            group = self.groups.get(query.signature)
+            return [] if group is None else [group]
+        vector = np.zeros(len(self.classes), dtype=np.int64)
+        unknown = 0
+        for name, count in query.counts.items():
+            if name in self.classes:
+                vector[self.classes[name]] = count
+            else:
+                unknown += count
+        difference = np.abs(self._count_matrix() - vector[None, :]).sum(axis=1) + unknown
+        groups = list(self.groups.values())
+        return [groups[row] for row in np.flatnonzero(difference <= tolerance)]
+
+    def best_match(self, query: FrameObjects, tolerance: int, align: bool) -> tuple[int, float]:
+        positions, scores = [], []
+        for group in self.comparable_groups(query, tolerance):
+            positions.extend(group.positions)
+            scores.append(_group_scores(group, query, align))
+        if not positions:
+            return -1, 0.0
+        all_scores = np.concatenate(scores)
+        near = np.flatnonzero(all_scores >= all_scores.max() - _RESCORE_MARGIN)
+        # The exact scores (object_similarity) of the near-best, earliest key frame first: the reference's tie rule.
+        best_position, best = -1, 0.0
+        for position in sorted(positions[i] for i in near):
+            score = object_similarity(self.entries[position][1], query, tolerance, align)
+            if score is not None and (best_position < 0 or score > best):
+                best_position, best = position, score
+        return self.entries[best_position][0], best
+
+
+def _group_transforms(group: _SignatureGroup, query_sorted: np.ndarray,
+                      query_blocks: dict[str, slice]) -> tuple[np.ndarray, np.ndarray]:
+    """Per key frame of the group: the 3x3 transforms of :func:`align_boxes` and a mask of key frames whose
+    centre pairing is not unique (those are scored by the reference instead)."""
+    count = len(group.positions)
+    identity = np.broadcast_to(np.eye(3), (count, 3, 3)).copy()
+    ambiguous = np.zeros(count, dtype=bool)
+    source_parts, target_parts = [], []
+    centres_a = _centres(group.boxes.reshape(-1, 4)).reshape(count, -1, 2)
+    centres_b = _centres(query_sorted)
+    for name, block_a in group.blocks.items():
+        block_b = query_blocks.get(name)
+        if block_b is None:
+            continue
+        a, b = centres_a[:, block_a], centres_b[block_b]
+        distance = np.linalg.norm(a[:, :, None] - b[None, None], axis=-1)
+        rows, columns = distance.shape[1:]
+        if _pairing_count(rows, columns) > _MAX_PAIRINGS:
+            ambiguous[:] = True  # rare (a class with many boxes on both sides): the reference aligns these
+            return identity, ambiguous
+        ambiguous |= ~_unique_optimum(distance, maximize=False)
+        _, choice = _block_optimum(distance, maximize=False)
+        if choice is None:
+            flat = distance.reshape(count, -1).argmin(axis=1)
+            pair_rows, pair_columns = np.divmod(flat, columns)
+            source_parts.append(a[np.arange(count), pair_rows][:, None])
+            target_parts.append(b[pair_columns][:, None])
+        else:
+            masks = _pairings(rows, columns)[choice]  # (K, rows, columns)
+            k, r, c = np.nonzero(masks)
+            pairs = min(rows, columns)
+            source_parts.append(a[k, r].reshape(count, pairs, 2))
+            target_parts.append(b[c].reshape(count, pairs, 2))
+    if not source_parts:
+        return identity, ambiguous
+    # align_boxes fits float32 centres (as OpenCV takes them); the similarity and translation in float64 of those.
+    source = np.concatenate(source_parts, axis=1).astype(np.float32)
+    target = np.concatenate(target_parts, axis=1).astype(np.float32)
+    pairs = source.shape[1]
+    if pairs < 2:
+        return identity, ambiguous
+    matrices = identity
+    fitted = np.zeros(count, dtype=bool)
+    if pairs >= 5:
+        for k in range(count):
+            matrix, _ = cv2.findHomography(source[k], target[k], 0)
+            if matrix is not None:
+                matrices[k], fitted[k] = matrix, True
+    if pairs >= 3 and not fitted.all():
+        s64, t64 = source.astype(np.float64), target.astype(np.float64)
+        ms, mt = s64.mean(axis=1, keepdims=True), t64.mean(axis=1, keepdims=True)
+        s, t = s64 - ms, t64 - mt
+        norm = (s * s).sum(axis=(1, 2))
+        norm = np.where(norm == 0, 1.0, norm)
+        a = (s * t).sum(axis=(1, 2)) / norm
+        b = (s[..., 0] * t[..., 1] - s[..., 1] * t[..., 0]).sum(axis=1) / norm
+        rotation = np.stack([np.stack([a, -b], -1), np.stack([b, a], -1)], -2)  # (K, 2, 2)
+        shift = mt[:, 0] - np.einsum("kij,kj->ki", rotation, ms[:, 0])
+        similarity = np.zeros((count, 3, 3))
+        similarity[:, :2, :2], similarity[:, :2, 2], similarity[:, 2, 2] = rotation, shift, 1.0
+        matrices[~fitted] = similarity[~fitted]
+        fitted[:] = True
+    if not fitted.all():
+        shift = (target - source).mean(axis=1)
+        matrices[:, :2, 2] = shift
+    return matrices, ambiguous
+
+
+def _warp_boxes(boxes: np.ndarray, matrices: np.ndarray) -> np.ndarray:
+    """(K, N, 4) boxes through (K, 3, 3) transforms: the bounding box of each box's warped corners."""
+    corners = np.stack([boxes[..., [0, 1]], boxes[..., [2, 1]], boxes[..., [2, 3]], boxes[..., [0, 3]]], axis=2)
+    homogeneous = np.einsum("kij,knpj->knpi", matrices[:, :, :2], corners) + matrices[:, None, None, :, 2]
+    w = homogeneous[..., 2:3]
+    # cv2.perspectiveTransform's rule: a point at infinity maps to (0, 0)
+    scale = np.where(np.abs(w) > np.finfo(np.float64).eps, 1.0 / np.where(w == 0, 1.0, w), 0.0)
+    warped = homogeneous[..., :2] * scale
+    return np.concatenate([warped.min(axis=2), warped.max(axis=2)], axis=-1)
+
+
+def _group_scores(group: _SignatureGroup, query: FrameObjects, align: bool) -> np.ndarray:
+    """The mean same-class IoU (:func:`object_similarity`) of ``query`` against every key frame of the group,
+    up to the order of summation; key frames the fast path cannot settle are scored by the reference."""
+    order, query_blocks = query.class_blocks
+    query_sorted = query.boxes[order]
+    count = len(group.positions)
+    boxes = group.boxes
+    reference = np.zeros(count, dtype=bool)
+    if align:
+        matrices, reference = _group_transforms(group, query_sorted, query_blocks)
+        boxes = _warp_boxes(boxes, matrices)
+    ious = _batched_iou(boxes, query_sorted)
+    totals = np.zeros(count)
+    large_blocks = []
+    for name, block_a in group.blocks.items():
+        block_b = query_blocks.get(name)
+        if block_b is None:
+            continue
+        block = ious[:, block_a, block_b]
+        if _pairing_count(*block.shape[1:]) <= _MAX_PAIRINGS:
+            totals += _block_optimum(block, maximize=True)[0]
+        else:
+            large_blocks.append(block)
+    denominator = max(group.size, len(query))
+    if large_blocks:
+        # An assignment's sum is at most the sum of its rows' (and of its columns') best IoUs.
+        bound = totals + sum(np.minimum(b.max(axis=2).sum(axis=1), b.max(axis=1).sum(axis=1)) for b in large_blocks)
+        exact = totals.copy()
+        settled = np.zeros(count, dtype=bool)
+        best = -np.inf
+        for k in np.argsort(-bound, kind="stable"):
+            if bound[k] / denominator < best - _RESCORE_MARGIN:
+                break
+            exact[k] += sum(b[k][linear_sum_assignment(b[k], maximize=True)].sum() for b in large_blocks)
+            settled[k] = True
+            best = max(best, exact[k] / denominator)
+        # Unsettled key frames cannot reach the best: their bound stands in (below the re-scoring margin).
+        totals = np.where(settled, exact, bound)
+    scores = totals / denominator
+    for k in np.flatnonzero(reference):
+        scores[k] = object_similarity(group.frames[k], query, tolerance=group.size + len(query), align=align)
+    return scores
