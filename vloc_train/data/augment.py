@@ -169,6 +169,10 @@ class DetectAugment:
        (+- ``translate`` x S) into S x S with ``cv2.warpAffine``; boxes cut to slivers (2 px or
        less wide or high, or 10 % or less of their area left) are dropped;
     3. HSV gains 1 +- (``hsv_h``, ``hsv_s``, ``hsv_v``) through lookup tables (hue in OpenCV's 0..180);
+    3b. with probability ``lighting`` (default 0: no draw at all), a changed visit's look: a random
+       overcast/evening/dusk camera condition (``synth.conditions.random_condition``: exposure,
+       gamma, white balance, blur, noise, JPEG) and the objects world's weather (clear, haze or rain,
+       ``synth.object_scene.apply_weather``), as the objects preset renders its later visits;
     4. a horizontal flip with probability ``fliplr``, then a vertical one with ``flipud``.
 
     Boxes go through the warp as ``box * scale + shift``, the way the detection results were
@@ -183,6 +187,7 @@ class DetectAugment:
         hsv_h / hsv_s / hsv_v: gain ranges of hue, saturation and value.
         fliplr / flipud: flip probabilities. Markers are chiral (a mirrored marker is another
             pattern), so the markers set uses 0 (configs/augment/detect.yaml).
+        lighting: probability of step 3b (object-loop detectors: the visits' changed lighting).
         flip_idx: keypoint permutation applied on each flip (sets with left/right keypoints).
         fill: grey level of the canvas and of the border the warp uncovers (the letterbox's).
     """
@@ -199,8 +204,10 @@ class DetectAugment:
         flipud: float = 0.0,
         flip_idx: Sequence[int] | None = None,
         fill: int = PAD_VALUE,
+        lighting: float = 0.0,
     ) -> None:
         self.mosaic, self.random_scale, self.translate = float(mosaic), float(random_scale), float(translate)
+        self.lighting = float(lighting)
         self.hsv = (float(hsv_h), float(hsv_s), float(hsv_v))
         self.fliplr, self.flipud = float(fliplr), float(flipud)
         self.flip_idx = list(flip_idx) if flip_idx is not None else None
@@ -244,6 +251,8 @@ class DetectAugment:
                 points[..., :2] += (left, top)
         image, classes, boxes, points = self.random_affine(image, classes, boxes, points, size, rng)
         image = self.augment_hsv(image, rng)
+        if self.lighting > 0 and rng.random() < self.lighting:
+            image = changed_visit_look(image, rng)
         for axis, probability in ((0, self.fliplr), (1, self.flipud)):
             if rng.random() < probability:
                 image = image[:, ::-1] if axis == 0 else image[::-1]
@@ -385,3 +394,16 @@ def build_augment(config: Any) -> Any:
     from hydra.utils import instantiate
 
     return instantiate(config, _convert_="all")
+
+
+CHANGED_TIMES_OF_DAY = ("overcast", "evening", "dusk")
+
+
+def changed_visit_look(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A BGR uint8 image as the objects preset renders a changed-lighting visit: a random
+    overcast/evening/dusk camera condition, then clear air, haze or rain (the preset's own functions)."""
+    from vloc_train.data.synth.conditions import apply_condition, random_condition
+    from vloc_train.data.synth.object_scene import WEATHERS, apply_weather
+
+    condition = random_condition(rng, 1.0, time_of_day=str(rng.choice(CHANGED_TIMES_OF_DAY)))
+    return apply_condition(apply_weather(image, str(rng.choice(WEATHERS)), rng), condition)

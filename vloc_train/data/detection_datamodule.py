@@ -157,6 +157,7 @@ class DetectionDataModule(L.LightningDataModule):
             :class:`vloc_train.data.augment.DetectAugment`'s arguments (``data/markers.yaml`` takes them
             from configs/augment/detect.yaml).
         close_mosaic: mosaic off for the last N epochs (the module calls :meth:`set_epoch`).
+        lighting: probability of DetectAugment's changed-visit look (object-loop sets; default 0 = off).
         cache: keep resized training images in RAM (shared by forked workers).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
         max_images: use only the first N images of each split (quick runs and tests).
@@ -182,6 +183,7 @@ class DetectionDataModule(L.LightningDataModule):
         hsv_v: float = 0.4,
         fliplr: float = 0.5,
         flipud: float = 0.0,
+        lighting: float = 0.0,
         cache: bool = False,
         validate: bool = True,
         max_images: int | None = None,
@@ -214,7 +216,7 @@ class DetectionDataModule(L.LightningDataModule):
         hp = self.hparams
         augmenter = DetectAugment(
             mosaic=hp.mosaic, random_scale=hp.random_scale, translate=hp.translate, hsv_h=hp.hsv_h, hsv_s=hp.hsv_s, hsv_v=hp.hsv_v,
-            fliplr=hp.fliplr, flipud=hp.flipud, fill=PAD_VALUE,
+            fliplr=hp.fliplr, flipud=hp.flipud, fill=PAD_VALUE, lighting=hp.lighting,
         ) if augment else None  # fmt: skip
         return DetectionDataset(images, labels, self.imgsz, augment=augmenter, cache=hp.cache and augment, seed=hp.seed)
 
