@@ -1,21 +1,31 @@
 #!/usr/bin/env python
-"""End-to-end speed of marker positioning: pre + infer + post + PnP, per frame, on the CPU.
+"""End-to-end speed and localisation of marker positioning on the CPU, sequential and pipelined.
 
 Examples::
 
-    # trained detectors (one ONNX file per input size; the size comes from the file's metadata)
-    python scripts/bench_positioning.py --model lightv8n_320.onnx --model lightv8n_640.onnx \\
-        --data datasets/markers --out outputs/bench_positioning.json
-    # plumbing / upper bound on speed: untrained networks exported here at 320 and 640
-    python scripts/bench_positioning.py --untrained lightv8n --untrained yolov8n --imgsz 320 640
-    # rectangular inputs for a 640 x 480 camera (HxW; each a multiple of the largest stride)
+    # trained detectors (one ONNX file per input size; the size comes from the file's metadata),
+    # each also quantized to INT8 (scripts/bench_deploy.py's recipe), sequential and pipelined
+    python scripts/bench_positioning.py --model lightv8n_320.onnx --model lightv8n_256x320.onnx \\
+        --model lightv8n_640.onnx --model lightv8n_480x640.onnx --int8 \\
+        --data datasets/markers_small --out outputs/bench_positioning.json
+    # plumbing / upper bound on speed: untrained networks exported here (PnP then sees no markers)
     python scripts/bench_positioning.py --untrained lightv8n --imgsz 320 256x320 640 480x640
 
-Each stage is timed separately over real frames of the markers test split (letterbox
-pre-processing, onnxruntime inference, decoding + NMS, PnP with the chosen keypoints);
-FPS = 1000 / (mean pre + mean infer + mean post + mean PnP). The JSON names each model
-file and its ``exported_from`` metadata (which checkpoint / training command made it).
-Timings depend on the machine's load: say where a figure was measured.
+Every model runs over the frames of the markers test split (decoded into memory first, so
+file decoding is not timed) in each ``--modes``:
+
+- ``sequential``: pre, infer, decode, refine, pnp one after the other (onnxruntime on
+  ``--threads`` threads);
+- ``pipelined``: ``vloc_runtime.positioning_pipeline.run_pipelined``, the network of frame
+  t + 1 on a second thread while frame t is refined and solved (onnxruntime on
+  ``--pipeline-threads``); its poses are checked to equal the sequential ones.
+
+Per run: each stage's p50 / p95 / mean wall time, FPS = frames / wall time of the whole run,
+the CPU time per frame, the load average before and after (other jobs on the machine slow
+every figure: quote it), the share of frames localised (all, and the localisable ones: at
+least 4 markers whole in view in the ground-truth labels) with the failures by status, and
+the mean error per axis. ``pnp_with_ground_truth_boxes`` times refine + pnp alone on the
+labels' boxes. The JSON names each model file and its ``exported_from`` metadata.
 """
 
 from __future__ import annotations
@@ -25,6 +35,7 @@ import json
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -34,9 +45,11 @@ import cv2
 import numpy as np
 from vloc_runtime.detection import Detector
 from vloc_runtime.formats import atomic_write_text, read_camera_yaml, read_markers_csv
+from vloc_runtime.marker_observations import localisable_mask, read_marker_labels
 from vloc_runtime.model import load_onnx
-from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner
-from vloc_runtime.positioning_pipeline import PositioningPipeline
+from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner, localisation_rates
+from vloc_runtime.positioning_pipeline import STAGES, PositioningPipeline, run_pipelined, run_sequential
+from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 from vloc_train.data.synth.markers import dataset_patterns
 
@@ -101,73 +114,113 @@ def export_untrained(variant: str, imgsz: int | tuple[int, int], out: Path, num_
     return path
 
 
-def _frames(data: Path | None, count: int, camera_size: tuple[int, int]) -> list[np.ndarray]:
+def load_frames(data: Path | None, count: int, camera_size: tuple[int, int]) -> tuple[list[np.ndarray], list[Path]]:
+    """Up to ``count`` test-split frames of ``data`` and their paths; random frames when there is no set."""
     if data is not None:
         paths = sorted((data / "images" / "test").glob("*.png"))[:count]
         if paths:
-            return [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths]
+            return [cv2.imread(str(p), cv2.IMREAD_COLOR) for p in paths], paths
     rng = np.random.default_rng(0)
-    return [rng.integers(0, 255, (camera_size[1], camera_size[0], 3), dtype=np.uint8) for _ in range(count)]
+    frames = [rng.integers(0, 255, (camera_size[1], camera_size[0], 3), dtype=np.uint8) for _ in range(count)]
+    return frames, []
 
 
-def bench_model(
-    path: Path,
-    positioner: MarkerPositioner,
-    frames: list[np.ndarray],
-    warmup: int,
-    iterations: int,
-    threads: int = 2,
-) -> dict:
-    model = load_onnx(path, "detect", threads=threads)  # onnxruntime ignores OMP_NUM_THREADS: set its pool
-    pipeline = PositioningPipeline(Detector(model), positioner)
-    stages: dict[str, list[float]] = {"pre": [], "infer": [], "post": [], "pnp": []}
-    statuses: dict[str, int] = {}
-    cpu_ms: list[float] = []  # CPU time of all this process's threads, immune to waiting for a core
-    for step in range(warmup + iterations):
-        image = frames[step % len(frames)]
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        tensor, context = pipeline.preprocess(image)
-        t1 = time.perf_counter()
-        outputs = pipeline.infer(tensor)
-        t2 = time.perf_counter()
-        observations = pipeline.detections(outputs, context)
-        t3 = time.perf_counter()
-        estimate = pipeline.locate(observations, context)
-        t4 = time.perf_counter()
-        c4 = time.process_time()
-        if step >= warmup:
-            cpu_ms.append(1000.0 * (c4 - c0))
-            for key, value in zip(stages, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                stages[key].append(1000.0 * value)
-            statuses[estimate.status] = statuses.get(estimate.status, 0) + 1
-    means = {key: statistics.fmean(values) for key, values in stages.items()}
-    total = sum(means.values())
+def machine_load() -> dict:
+    """The load average now, and ``uptime``'s line (what the coordinator asked to see with every figure)."""
+    try:
+        uptime = subprocess.run(["uptime"], capture_output=True, text=True, timeout=5).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        uptime = None
+    return {"load_average_1_5_15min": [round(v, 2) for v in os.getloadavg()], "uptime": uptime}
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    return {"p50": float(np.percentile(values, 50)), "p95": float(np.percentile(values, 95)), "mean": statistics.fmean(values)}
+
+
+def accuracy_figures(estimates, paths: list[Path], data: Path | None) -> dict:
+    """Localised shares (all frames, localisable frames) and the error per axis, when the test split has labels and poses."""
+    if data is None or not paths:
+        return localisation_rates(estimates)
+    flags = localisable_mask([data / "labels" / "test" / f"{p.stem}.txt" for p in paths])
+    figures = localisation_rates(estimates, flags)
+    poses = data / "poses" / "test.txt"
+    if poses.is_file():
+        from vloc_runtime.formats import read_trajectory
+
+        truth = read_trajectory(poses).positions[: len(estimates)]
+        report = positioning_report([e.position if e.ok else None for e in estimates], truth, {})
+        figures.update({key: report[key] for key in ("err_x_cm", "err_y_cm", "err_z_cm", "err_3d_cm")})
+    return figures
+
+
+def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str, passes: int, warmup: int) -> tuple[dict, list]:
+    """One mode over ``passes`` passes of the frames: stage percentiles, FPS, CPU per frame, load; and the first pass's poses."""
+    runner = run_pipelined if mode == "pipelined" else run_sequential
+    for _ in runner(pipeline, frames[:warmup]):
+        pass
+    load_before = machine_load()
+    cpu_start, start = time.process_time(), time.perf_counter()
+    results = list(runner(pipeline, [frame for _ in range(passes) for frame in frames]))
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    load_after = machine_load()
+    stage_ms = {stage: _percentiles([r.stage_ms[stage] for r in results]) for stage in STAGES}
+    per_frame = [sum(r.stage_ms.values()) for r in results]
     return {
-        "model": str(path),
-        "imgsz": list(model.input_size),  # [height, width] of the network input
-        "precision": str(model.metadata.get("quantization", "fp32")),
-        "exported_from": model.metadata.get("exported_from"),
-        "latency_ms_pre": means["pre"],
-        "latency_ms_infer": means["infer"],
-        "latency_ms_post": means["post"],
-        "latency_ms_pnp": means["pnp"],
-        "latency_ms_total": total,
-        "latency_ms_total_median": statistics.median(sum(v) for v in zip(*stages.values())),
-        "fps": 1000.0 / total,
-        "cpu_ms_per_frame": statistics.fmean(cpu_ms),
-        # On a loaded machine the wall clock also counts time spent waiting for a core; CPU
-        # time spread over the threads estimates the wall time of an idle machine.
-        "fps_estimate_idle_machine": 1000.0 / (statistics.fmean(cpu_ms) / threads),
-        "frames_timed": iterations,
-        "pnp_status_counts": statuses,
-    }
+        "mode": mode,
+        "frames_timed": len(results),
+        "fps": len(results) / elapsed,
+        "wall_ms_per_frame": 1000.0 * elapsed / len(results),
+        "stage_ms": stage_ms,
+        "sum_of_stages_ms": _percentiles(per_frame),
+        # CPU time of all this process's threads: what the frames cost, whatever else runs on the machine.
+        "cpu_ms_per_frame": 1000.0 * cpu / len(results),
+        "load_before": load_before,
+        "load_after": load_after,
+    }, [r.estimate for r in results[: len(frames)]]
+
+
+def same_poses(first: list, second: list) -> bool:
+    """Equal statuses, and bit-equal positions where localised."""
+    return len(first) == len(second) and all(
+        a.status == b.status and (not a.ok or np.array_equal(a.position, b.position)) for a, b in zip(first, second)
+    )
+
+
+def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarray], paths: list[Path], data: Path | None,
+                modes: list[str], threads: int, pipeline_threads: int, passes: int, warmup: int) -> list[dict]:  # fmt: skip
+    """Every mode for one ONNX file; rows carry the file, its size, precision and provenance."""
+    rows, reference = [], None
+    for mode in modes:
+        ort_threads = pipeline_threads if mode == "pipelined" else threads
+        model = load_onnx(path, "detect", threads=ort_threads)  # onnxruntime ignores OMP_NUM_THREADS: set its pool
+        pipeline = PositioningPipeline(Detector(model), positioner)
+        figures, estimates = bench_run(pipeline, frames, mode, passes, warmup)
+        row = {
+            "model": str(path),
+            "imgsz": list(model.input_size),  # [height, width] of the network input
+            "precision": str(model.metadata.get("quantization", "fp32")),
+            "exported_from": model.metadata.get("exported_from"),
+            "onnxruntime_threads": ort_threads,
+            **figures,
+            "localisation": accuracy_figures(estimates, paths, data),
+        }
+        if reference is None:
+            reference = estimates
+        else:
+            row["same_poses_as_" + modes[0]] = same_poses(reference, estimates)
+        rows.append(row)
+        stages = " + ".join(f"{s} {row['stage_ms'][s]['p50']:.2f}" for s in STAGES)
+        rate = row["localisation"]
+        print(f"{Path(path).name} {row['imgsz'][0]}x{row['imgsz'][1]} {row['precision']} {mode} (ort {ort_threads} thr): "
+              f"{row['fps']:.1f} FPS, p50 {stages} ms; localised {rate['localised']}/{rate['frames']}"
+              + (f", localisable {rate['localised_localisable']}/{rate['localisable_frames']}" if "localisable_frames" in rate else "")
+              + f"; load {row['load_before']['load_average_1_5_15min']}", file=sys.stderr)  # fmt: skip
+    return rows
 
 
 def bench_pnp_on_labels(data: Path, positioner: MarkerPositioner, repeats: int = 3) -> dict | None:
-    """PnP cost alone with the ground-truth boxes of the test split (real marker counts per frame)."""
-    from vloc_runtime.positioning import read_marker_labels
-
+    """Refine + PnP alone with the ground-truth boxes of the test split (real marker counts per frame)."""
     paths = sorted((data / "images" / "test").glob("*.png"))
     if not paths:
         return None
@@ -175,115 +228,110 @@ def bench_pnp_on_labels(data: Path, positioner: MarkerPositioner, repeats: int =
     frames = [
         (
             cv2.imread(str(p), cv2.IMREAD_COLOR),
-            read_marker_labels(
-                data / "labels" / "test" / f"{p.stem}.txt", camera.image_width, camera.image_height
-            ),
+            read_marker_labels(data / "labels" / "test" / f"{p.stem}.txt", camera.image_width, camera.image_height),
         )
         for p in paths
     ]
-    timings, cpu, markers = [], [], []
+    refine, pnp, cpu, markers = [], [], [], []
+    load_before = machine_load()
     for _ in range(repeats):
         for image, observations in frames:
             start, cpu_start = time.perf_counter(), time.process_time()
-            positioner.estimate(observations, image)
-            timings.append(1000.0 * (time.perf_counter() - start))
+            keypoints = positioner.frame_keypoints(observations, image)
+            middle = time.perf_counter()
+            positioner.solve_frame(keypoints)
+            end = time.perf_counter()
+            refine.append(1000.0 * (middle - start))
+            pnp.append(1000.0 * (end - middle))
             cpu.append(1000.0 * (time.process_time() - cpu_start))
             markers.append(len(observations))
-    return {"latency_ms_pnp_mean": statistics.fmean(timings), "latency_ms_pnp_p95": float(np.percentile(timings, 95)),
-            "cpu_ms_pnp_mean": statistics.fmean(cpu),
-            "markers_per_frame_mean": statistics.fmean(markers), "frames": len(frames)}  # fmt: skip
+    return {"refine_ms": _percentiles(refine), "pnp_ms": _percentiles(pnp), "cpu_ms_mean": statistics.fmean(cpu),
+            "markers_per_frame_mean": statistics.fmean(markers), "frames": len(frames), "repeats": repeats,
+            "load_before": load_before, "load_after": machine_load()}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--model", type=Path, action="append", default=[], help="detector ONNX file (repeatable)"
-    )
-    parser.add_argument(
-        "--untrained",
-        choices=sorted(UNTRAINED),
-        action="append",
-        default=[],
-        help="export this variant untrained",
-    )
-    parser.add_argument(
-        "--imgsz",
-        type=parse_size,
-        nargs="+",
-        default=[(320, 320), (640, 640)],
-        help="input sizes for --untrained: N (square) or HxW (default 320 640)",
-    )
-    parser.add_argument(
-        "--data",
-        type=Path,
-        default=Path("datasets/markers"),
-        help="markers dataset (camera.yaml, markers.csv, test images)",
-    )
-    parser.add_argument(
-        "--keypoints", choices=KEYPOINT_MODES[:2], default="refined", help="PnP keypoints (default refined)"
-    )
-    parser.add_argument(
-        "--threads", type=int, default=2, help="CPU threads for OpenCV and onnxruntime (default 2)"
-    )
-    parser.add_argument("--warmup", type=int, default=10)
-    parser.add_argument("--iterations", type=int, default=100)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, action="append", default=[], help="detector ONNX file (repeatable)")
+    parser.add_argument("--untrained", choices=sorted(UNTRAINED), action="append", default=[], help="export this variant untrained")
+    parser.add_argument("--imgsz", type=parse_size, nargs="+", default=[(320, 320), (640, 640)],
+                        help="input sizes for --untrained: N (square) or HxW (default 320 640)")  # fmt: skip
+    parser.add_argument("--int8", action="store_true",
+                        help="also time each model quantized to INT8 (scripts/bench_deploy.py's recipe, calibrated on the train split)")  # fmt: skip
+    parser.add_argument("--data", type=Path, default=Path("datasets/markers_small"), help="markers dataset (camera.yaml, markers.csv, test images)")
+    parser.add_argument("--keypoints", choices=KEYPOINT_MODES[:2], default="refined", help="PnP keypoints (default refined)")
+    parser.add_argument("--modes", nargs="+", choices=("sequential", "pipelined"), default=["sequential", "pipelined"])
+    parser.add_argument("--threads", type=int, default=2, help="onnxruntime and OpenCV threads, sequential mode (default 2)")
+    parser.add_argument("--pipeline-threads", type=int, default=1,
+                        help="onnxruntime threads in pipelined mode (default 1: the other core runs the geometry)")  # fmt: skip
+    parser.add_argument("--frames", type=int, default=60, help="test frames (default 60, the small set's whole split)")
+    parser.add_argument("--passes", type=int, default=2, help="timed passes over the frames per run (default 2)")
+    parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_positioning.json"))
     args = parser.parse_args(argv)
     if not args.model and not args.untrained:
         parser.error("give --model FILE.onnx or --untrained VARIANT")
+    for path in args.model:
+        if not path.is_file():
+            parser.error(f"--model {path}: no such file")
 
-    # onnxruntime reads this when it creates its thread pool; OpenCV is set directly.
-    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     cv2.setNumThreads(args.threads)
-    if args.data.is_dir() and (args.data / "camera.yaml").is_file():
-        camera = read_camera_yaml(args.data / "camera.yaml")
-        markers = read_markers_csv(args.data / "markers.csv")
+    data = args.data if (args.data / "camera.yaml").is_file() else None
+    if data is not None:
+        camera = read_camera_yaml(data / "camera.yaml")
+        markers = read_markers_csv(data / "markers.csv")
     else:
-        print(
-            f"{args.data}: no markers dataset; timing PnP on random frames (it will report no_markers)",
-            file=sys.stderr,
-        )
+        print(f"{args.data}: no markers dataset; timing PnP on random frames (it will report no_markers)", file=sys.stderr)
         from vloc_runtime.formats import CameraModel, Marker
 
         camera = CameraModel.from_intrinsics(500, 500, 320, 240, 640, 480)
         markers = {0: Marker(0, 0, 0, 0, 0.5, 0)}
     # The markers' printed bits, as positioning_table.py and `vloc-runtime pnp --patterns` use them.
-    patterns = dataset_patterns(args.data) if args.data.is_dir() else None
+    patterns = dataset_patterns(data) if data is not None else None
     positioner = MarkerPositioner(camera, markers, args.keypoints, patterns=patterns)
-    frames = _frames(args.data if args.data.is_dir() else None, 50, (camera.image_width, camera.image_height))
+    frames, paths = load_frames(data, args.frames, (camera.image_width, camera.image_height))
 
+    started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    load_at_start = machine_load()
     models = list(args.model)
+    results = []
     with tempfile.TemporaryDirectory() as scratch:
         for variant in args.untrained:
             for size in args.imgsz:
                 models.append(export_untrained(variant, size, Path(scratch)))
-        results = []
+        if args.int8:
+            from bench_deploy import quantize_int8
+
+            if data is None:
+                parser.error("--int8 calibrates on the markers set's train split: give --data")
+            models += [quantize_int8(path, Path(scratch) / f"{Path(path).stem}.int8.onnx", data / "images" / "train")
+                       for path in list(models)]  # fmt: skip
         for path in models:
-            result = bench_model(path, positioner, frames, args.warmup, args.iterations, args.threads)
-            if args.untrained and str(path).startswith(scratch):
-                result["model"] = Path(path).name + " (untrained, exported by this script)"
-            results.append(result)
-            print(f"{result['model']}: imgsz {result['imgsz']} {result['precision']} -> {result['fps']:.1f} FPS "
-                  f"(idle-machine estimate {result['fps_estimate_idle_machine']:.1f}) "
-                  f"(pre {result['latency_ms_pre']:.2f} + infer {result['latency_ms_infer']:.2f} + post "
-                  f"{result['latency_ms_post']:.2f} + pnp {result['latency_ms_pnp']:.2f} ms)", file=sys.stderr)  # fmt: skip
-    pnp_on_labels = bench_pnp_on_labels(args.data, positioner) if args.data.is_dir() else None
+            rows = bench_model(path, positioner, frames, paths, data, args.modes, args.threads, args.pipeline_threads,
+                               args.passes, args.warmup)  # fmt: skip
+            for row in rows:
+                if str(path).startswith(scratch):
+                    row["model"] = Path(path).name + " (made by this script: " + ("untrained export" if "untrained" in Path(path).name else "int8 of the --model file") + ")"
+            results += rows
     report = {
-        "pnp_with_ground_truth_boxes": pnp_on_labels,
+        "started_utc": started,
+        "load_at_start": load_at_start,
+        "load_at_end": machine_load(),
+        "pnp_with_ground_truth_boxes": bench_pnp_on_labels(data, positioner) if data is not None else None,
         "keypoints": args.keypoints,
         "threads": args.threads,
+        "pipeline_threads": args.pipeline_threads,
         "cpu_count": os.cpu_count(),
         "machine": platform.platform(),
         "processor": platform.processor(),
-        "load_average_1_5_15min": list(os.getloadavg()),  # other work on the machine slows every figure
         "data": str(args.data),
+        "frames": len(frames),
+        "command": " ".join(["python", "scripts/bench_positioning.py", *(sys.argv[1:] if argv is None else argv)]),
         "results": results,
-        "goal": {"fps_at_320": 100, "fps_at_640": 25, "paper_fps_gpu": 62},
+        "goal": {"fps_at_320": 100, "fps_at_640": 25, "localised_share_localisable": 0.97, "paper_fps_gpu": 62},
     }
-    atomic_write_text(args.out, json.dumps(report, indent=2) + "\n")
-    print(json.dumps(report, indent=2))
+    atomic_write_text(args.out, json.dumps(json_safe(report), indent=2) + "\n")
+    print(f"wrote {args.out}", file=sys.stderr)
     return 0
 
 

@@ -75,3 +75,41 @@ def observations_from_detections(
             np.asarray(class_ids).reshape(-1),
         )
     ]
+
+
+# A localisable frame shows at least this many markers whole (seed 002's PnP needs 4 points; the
+# frames the issue-15 localisation goal counts).
+LOCALISABLE_MIN_MARKERS = 4
+
+
+def fully_visible_markers(path: Path) -> int:
+    """How many labelled markers in a YOLO pose label file have all 5 keypoints visible (v = 2).
+
+    Visibility 2 is "seen", 1 "in the image but covered", 0 "outside the image" (the markers
+    dataset's convention); a box-only label (5 values) counts as not fully visible. A missing
+    file is a frame without labelled markers.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return 0
+    count = 0
+    for number, text in enumerate(path.read_text().splitlines(), start=1):
+        fields = text.split()
+        if not fields:
+            continue
+        if len(fields) not in (5, 5 + 15):
+            raise FormatError(
+                path, f"expected 5 values (cls cx cy w h) or 20 (+ x y v for 5 keypoints), found {len(fields)}", number
+            )
+        if len(fields) == 20:
+            try:
+                visibility = [float(fields[7 + 3 * k]) for k in range(5)]
+            except ValueError:
+                raise FormatError(path, f"non-numeric visibility in {text.strip()!r}", number) from None
+            count += all(v == 2 for v in visibility)
+    return count
+
+
+def localisable_mask(label_paths: list[Path], min_markers: int = LOCALISABLE_MIN_MARKERS) -> list[bool]:
+    """Per frame: at least ``min_markers`` markers fully in view according to its ground-truth labels."""
+    return [fully_visible_markers(path) >= min_markers for path in label_paths]

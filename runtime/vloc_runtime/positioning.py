@@ -59,7 +59,7 @@ from vloc_runtime.marker_square import diagonal_intersection, refine_marker_quad
 
 __all__ = [
     "KEYPOINT_MODES", "STATUSES", "MarkerObservation", "MarkerPositioner", "PoseEstimate", "are_collinear",
-    "are_coplanar", "camera_centre", "decode_corner_shift", "decode_marker", "diagonal_intersection",
+    "are_coplanar", "camera_centre", "decode_corner_shift", "decode_marker", "diagonal_intersection", "localisation_rates",
     "observations_from_detections", "read_marker_labels", "read_marker_patterns", "refine_marker_quad",
 ]  # fmt: skip
 
@@ -245,14 +245,15 @@ class MarkerPositioner:
     # ---- PnP ---------------------------------------------------------------------
 
     def _solve(
-        self, object_points: np.ndarray, image_points: np.ndarray, refine: bool = True
+        self, object_points: np.ndarray, image_points: np.ndarray, refine: bool = True, planar: bool | None = None
     ) -> tuple[np.ndarray, np.ndarray, str] | None:
         """Best pose for the points (camera above ground, points in front), LM-refined; None when none qualifies.
 
         ``refine=False`` skips Levenberg-Marquardt: enough to rank hypotheses (corner labellings,
-        leave-one-out), and several times cheaper.
+        leave-one-out), and several times cheaper. ``planar``: whether the points are coplanar, when
+        the caller knows (a subset of coplanar points is coplanar); found from the points otherwise.
         """
-        planar = are_coplanar(object_points)
+        planar = are_coplanar(object_points) if planar is None else planar
         flag_name = "SOLVEPNP_IPPE" if planar else "SOLVEPNP_SQPNP"
         flag = getattr(cv2, flag_name)
         try:
@@ -486,24 +487,35 @@ class MarkerPositioner:
     ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, str]] | None:
         """(inlier point mask, LM-refined pose) of the largest set of markers that agree on one pose.
 
-        Hypotheses: the pose of all points, then the pose of each of the ``consensus_hypotheses``
-        largest markers with corners alone. Each is re-solved from the markers it explains (every
-        point of a marker within ``outlier_marker_px``) until that set stops changing; the set with
-        the most markers wins (then the lower RMS). When all markers already agree with the pose of
-        all points, the others are not tried: the usual frame costs one solve and one projection,
+        Hypotheses: the pose of all points, then the pose of each of up to ``consensus_hypotheses``
+        markers with corners alone (largest first, only markers outside the best set so far: one
+        inside it leads back to it). Each is re-solved from the markers it explains (every point
+        of a marker within ``outlier_marker_px``) until that set stops changing; the set with the
+        most markers wins (then the lower RMS); the search stops once every marker agrees. The
+        usual frame, whose markers agree, costs two solves and two projections of all points,
         however many markers it has. A marker whose corners are wrong (cut by the image border,
         partly covered, misread) disagrees with the others and is left out.
         """
         marker_ids = np.array([p.marker.id for p in points])
         blocks = owners[:, None] == marker_ids[None, :]  # (points, markers)
+        planar = are_coplanar(world)  # every subset of coplanar points is coplanar too: decided once
         with_corners = [k for k, p in enumerate(points) if p.corners is not None]
         by_size = sorted(with_corners, key=lambda k: -abs(signed_area(points[k].corners)))
-        hypotheses = [np.ones(len(world), dtype=bool)] + [blocks[:, k] for k in by_size[: self.consensus_hypotheses]]
         best: tuple[int, float, np.ndarray, tuple] | None = None
-        for number, hypothesis in enumerate(hypotheses):
-            if hypothesis.sum() < self.min_points:
+        tried = 0
+        for hypothesis in [None, *by_size]:
+            if hypothesis is None:
+                start = np.ones(len(world), dtype=bool)
+            elif best is not None and best[2][blocks[:, hypothesis]].all():
+                continue  # a marker of the best set so far would lead back to that set
+            elif tried >= self.consensus_hypotheses:
+                break
+            else:
+                start = blocks[:, hypothesis]
+                tried += 1
+            if start.sum() < self.min_points:
                 continue
-            solved = self._solve(world[hypothesis], image[hypothesis], refine=False)
+            solved = self._solve(world[start], image[start], refine=False, planar=planar)
             mask = None  # the markers that agree with ``solved`` (which was solved from them)
             for _ in range(4):
                 if solved is None:
@@ -515,19 +527,19 @@ class MarkerPositioner:
                     break
                 if mask is not None and np.array_equal(inliers, mask):
                     break
-                mask, solved = inliers, self._solve(world[inliers], image[inliers], refine=False)
+                mask, solved = inliers, self._solve(world[inliers], image[inliers], refine=False, planar=planar)
             if solved is None or mask is None:
                 continue
             count = int(blocks[mask].any(axis=0).sum())
             rms = self._reprojection_rms(world[mask], image[mask], solved[0], solved[1])
             if best is None or (count, -rms) > (best[0], -best[1]):
                 best = (count, rms, mask, solved)
-            if number == 0 and count == len(points):
-                break  # every marker agrees with the pose of all of them
+            if best[0] == len(points):
+                break  # every marker agrees: nothing left to find
         if best is None:
             return None
         mask = best[2]
-        final = self._solve(world[mask], image[mask])
+        final = self._solve(world[mask], image[mask], planar=planar)
         return (mask, final) if final is not None else None
 
     def _centres_with_outlier_checks(
@@ -624,3 +636,36 @@ class MarkerPositioner:
                 kept.append(marker_points.marker.id)
             start += count
         return mask, kept
+
+
+def localisation_rates(estimates: Sequence[PoseEstimate], localisable: Sequence[bool] | None = None) -> dict:
+    """Localised share of all frames and, given which frames are localisable, of those; failures by status.
+
+    ``localisable`` (one flag per frame, e.g. ``marker_observations.localisable_mask`` of the
+    ground-truth labels) marks the frames that show enough markers whole to be solved.
+    """
+    if localisable is not None and len(localisable) != len(estimates):
+        from vloc_runtime.errors import InputError
+
+        raise InputError(f"{len(localisable)} localisable flags for {len(estimates)} frames")
+
+    def counts(selected: list[PoseEstimate]) -> dict[str, int]:
+        found = {status: sum(e.status == status for e in selected) for status in STATUSES}
+        return {status: count for status, count in found.items() if count}
+
+    rates: dict = {
+        "frames": len(estimates),
+        "localised": sum(e.ok for e in estimates),
+        "localised_share": sum(e.ok for e in estimates) / len(estimates) if estimates else math.nan,
+        "status_counts": counts(list(estimates)),
+    }
+    if localisable is not None:
+        chosen = [e for e, flag in zip(estimates, localisable) if flag]
+        rates.update(
+            localisable_frames=len(chosen),
+            localised_localisable=sum(e.ok for e in chosen),
+            localised_share_localisable=sum(e.ok for e in chosen) / len(chosen) if chosen else math.nan,
+            status_counts_localisable=counts(chosen),
+            status_counts_other=counts([e for e, flag in zip(estimates, localisable) if not flag]),
+        )
+    return rates

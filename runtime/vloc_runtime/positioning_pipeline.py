@@ -1,13 +1,36 @@
-"""Detector + PnP over frames: the stage-by-stage pipeline and its two-thread (pipelined) runner."""
+"""Detector + PnP over frames: the stage-by-stage pipeline and its two-thread (pipelined) runner.
+
+A frame passes five stages, each timed by the runners:
+
+==========  =====================================================================
+``pre``     letterbox + normalise (``Detector.preprocess``)
+``infer``   the network (onnxruntime)
+``decode``  boxes from the network output: threshold, NMS, back to image pixels
+``refine``  each marker's keypoints (square fit, printed bits), ``frame_keypoints``
+``pnp``     the pose from the keypoints (consensus + solvePnP), ``solve_frame``
+==========  =====================================================================
+
+:func:`run_sequential` runs them one after the other. :func:`run_pipelined` runs ``pre``,
+``infer`` and ``decode`` of frame t + 1 on a second thread while the calling thread runs
+``refine`` and ``pnp`` of frame t: onnxruntime and most OpenCV calls release the GIL, so on
+two cores the network and the geometry overlap. Both give the same poses, in the same order
+(the stages are the same calls on the same inputs; only their timing differs).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import queue
+import threading
+import time
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from vloc_runtime.marker_observations import MarkerObservation, observations_from_detections
-from vloc_runtime.positioning import MarkerPositioner, PoseEstimate
+from vloc_runtime.positioning import FrameKeypoints, MarkerPositioner, PoseEstimate
+
+STAGES = ("pre", "infer", "decode", "refine", "pnp")
 
 
 class PositioningPipeline:
@@ -33,9 +56,15 @@ class PositioningPipeline:
         result = self.detector.postprocess(outputs, detector_context)
         return observations_from_detections(result.boxes_xyxy, result.scores, result.class_ids)
 
-    def locate(self, observations: Sequence[MarkerObservation], context) -> PoseEstimate:
+    def keypoints(self, observations: Sequence[MarkerObservation], context) -> FrameKeypoints:
         _, image_bgr = context
-        return self.positioner.estimate(observations, image_bgr)
+        return self.positioner.frame_keypoints(observations, image_bgr)
+
+    def solve(self, frame: FrameKeypoints) -> PoseEstimate:
+        return self.positioner.solve_frame(frame)
+
+    def locate(self, observations: Sequence[MarkerObservation], context) -> PoseEstimate:
+        return self.solve(self.keypoints(observations, context))
 
     def postprocess(self, outputs: list[np.ndarray], context) -> PoseEstimate:
         return self.locate(self.detections(outputs, context), context)
@@ -43,3 +72,100 @@ class PositioningPipeline:
     def __call__(self, image_bgr: np.ndarray) -> PoseEstimate:
         tensor, context = self.preprocess(image_bgr)
         return self.postprocess(self.infer(tensor), context)
+
+
+@dataclass
+class FrameResult:
+    """One frame's pose and the wall time of each stage (ms, keys :data:`STAGES`)."""
+
+    estimate: PoseEstimate
+    stage_ms: dict[str, float] = field(default_factory=dict)
+
+
+def _detect(pipeline: PositioningPipeline, image_bgr: np.ndarray) -> tuple[list[MarkerObservation], object, dict]:
+    """The network half of a frame: pre, infer, decode, with their wall times."""
+    t0 = time.perf_counter()
+    tensor, context = pipeline.preprocess(image_bgr)
+    t1 = time.perf_counter()
+    outputs = pipeline.infer(tensor)
+    t2 = time.perf_counter()
+    observations = pipeline.detections(outputs, context)
+    t3 = time.perf_counter()
+    return observations, context, {"pre": 1e3 * (t1 - t0), "infer": 1e3 * (t2 - t1), "decode": 1e3 * (t3 - t2)}
+
+
+def _locate(pipeline: PositioningPipeline, observations, context, stage_ms: dict) -> FrameResult:
+    """The geometry half of a frame: refine, pnp."""
+    t0 = time.perf_counter()
+    frame = pipeline.keypoints(observations, context)
+    t1 = time.perf_counter()
+    estimate = pipeline.solve(frame)
+    t2 = time.perf_counter()
+    return FrameResult(estimate, {**stage_ms, "refine": 1e3 * (t1 - t0), "pnp": 1e3 * (t2 - t1)})
+
+
+def run_sequential(pipeline: PositioningPipeline, images: Iterable[np.ndarray]) -> Iterator[FrameResult]:
+    """Each image through all five stages, one after the other, on the calling thread."""
+    for image_bgr in images:
+        observations, context, stage_ms = _detect(pipeline, image_bgr)
+        yield _locate(pipeline, observations, context, stage_ms)
+
+
+class _Failure:
+    def __init__(self, error: BaseException):
+        self.error = error
+
+
+_END = object()
+
+
+def run_pipelined(
+    pipeline: PositioningPipeline, images: Iterable[np.ndarray], queue_depth: int = 2
+) -> Iterator[FrameResult]:
+    """Like :func:`run_sequential`, with pre / infer / decode of the next frames on a second thread.
+
+    ``images`` is consumed on that thread too (a generator that reads files overlaps its
+    decoding with the geometry of earlier frames); an exception it or the network raises is
+    re-raised here, in frame order. At most ``queue_depth`` detected frames wait for the
+    geometry. Closing the iterator early stops the thread.
+    """
+    if queue_depth < 1:
+        from vloc_runtime.errors import InputError
+
+        raise InputError(f"queue_depth {queue_depth}: expected at least 1")
+    handoff: queue.Queue = queue.Queue(maxsize=queue_depth)
+    stop = threading.Event()
+
+    def put(item) -> bool:
+        while not stop.is_set():
+            try:
+                handoff.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def produce() -> None:
+        try:
+            for image_bgr in images:
+                if stop.is_set() or not put(_detect(pipeline, image_bgr)):
+                    return
+        except BaseException as error:  # handed to the consumer, which raises it in order
+            put(_Failure(error))
+            return
+        put(_END)
+
+    worker = threading.Thread(target=produce, name="vloc-positioning-network", daemon=True)
+    worker.start()
+    try:
+        while True:
+            item = handoff.get()
+            if item is _END:
+                return
+            if isinstance(item, _Failure):
+                raise item.error
+            observations, context, stage_ms = item
+            yield _locate(pipeline, observations, context, stage_ms)
+    finally:
+        stop.set()
+        worker.join()
