@@ -8,7 +8,8 @@ as in the table) for each query against a fixed set of key frames, in two cases:
 - ``worst``: every key frame has the query's signature (all of them go through the assignment),
   built from the dataset's frames by jittering one frame's boxes.
 
-Writes JSON (``--out``): per case and option, the median and 95th percentile microseconds per query.
+Writes JSON (``--out``): per case and option, the median and 95th percentile microseconds per query,
+wall clock and CPU (process) time, and the load average (the machine is shared).
 
     python scripts/bench_object_loop.py --dataset datasets/objects_small --out outputs/bench/object_loop.json
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import time
@@ -33,14 +35,16 @@ from vloc_runtime.semantic_library import read_library
 OPTIONS = {"paper": (0, False), "tolerance 1": (1, False), "align": (0, True), "tolerance 1 + align": (1, True)}
 
 
-def _time_queries(detector: ObjectLoopDetector, queries: list[FrameObjects], repeats: int) -> list[float]:
-    samples = []
+def _time_queries(detector: ObjectLoopDetector, queries: list[FrameObjects], repeats: int) -> tuple[list[float], list[float]]:
+    """Wall and CPU (process) microseconds per query; on a shared machine the CPU time is the steadier figure."""
+    wall, cpu = [], []
     for _ in range(repeats):
         for query in queries:
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             detector.best_match(query)
-            samples.append((time.perf_counter() - start) * 1e6)
-    return samples
+            wall.append((time.perf_counter() - start) * 1e6)
+            cpu.append((time.process_time() - start_cpu) * 1e6)
+    return wall, cpu
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -71,15 +75,19 @@ def main(argv: list[str] | None = None) -> int:
         for option, (tolerance, align) in OPTIONS.items():
             detector = ObjectLoopDetector(library, 0.8, tolerance, align, [(i, k) for i, k in enumerate(keys)])
             _time_queries(detector, qs[:5], 1)  # warm-up (imports, caches)
-            samples = sorted(_time_queries(detector, qs, args.repeats))
+            wall, cpu = (sorted(samples) for samples in _time_queries(detector, qs, args.repeats))
             results[f"{case}/{option}"] = {
-                "median_us": round(statistics.median(samples), 1),
-                "p95_us": round(samples[int(0.95 * (len(samples) - 1))], 1),
+                "median_us": round(statistics.median(wall), 1),
+                "p95_us": round(wall[int(0.95 * (len(wall) - 1))], 1),
+                "cpu_median_us": round(statistics.median(cpu), 1),
+                "cpu_p95_us": round(cpu[int(0.95 * (len(cpu) - 1))], 1),
                 "keyframes": len(keys), "queries": len(qs), "objects_per_worst_frame": len(busiest),
             }
-            print(f"{case:8s} {option:20s} median {results[f'{case}/{option}']['median_us']:8.1f} us  "
-                  f"p95 {results[f'{case}/{option}']['p95_us']:8.1f} us")
+            row = results[f"{case}/{option}"]
+            print(f"{case:8s} {option:20s} wall median {row['median_us']:8.1f} us  p95 {row['p95_us']:8.1f} us  "
+                  f"cpu median {row['cpu_median_us']:8.1f} us  p95 {row['cpu_p95_us']:8.1f} us")
     record = {"benchmark": "object loop matching per query frame", "goal_us": 1000, "keyframes": args.keyframes,
+              "load_average": [round(x, 2) for x in os.getloadavg()],
               "python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
               "results": results}
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from vloc_runtime.errors import InputError
@@ -15,6 +16,7 @@ from vloc_runtime.object_loop import (
     FrameObjects,
     ObjectLoopDetector,
     align_boxes,
+    fit_homographies,
     fused_similarity,
     object_similarity,
     paired_ious,
@@ -216,3 +218,24 @@ def test_the_index_solves_large_blocks_and_follows_the_keyframe_list():
         assert a == b
         assert slow.best_match_exhaustive(key) == fast.best_match(key)
     assert len(fast.keyframes) == len(slow.keyframes) > 1
+
+
+def test_batched_homography_fit_is_the_least_squares_fit_opencv_finds():
+    """fit_homographies against cv2.findHomography(src, dst, 0): exact on noiseless points, a reprojection
+    error no larger than OpenCV's on noisy ones; collinear points are refused."""
+    rng = np.random.default_rng(2)
+    truth = np.array([[1.02, 0.05, 20.0], [-0.03, 0.98, -10.0], [1e-4, -5e-5, 1.0]])
+    source = rng.uniform(0, 600, (12, 7, 2))
+    exact = cv2.perspectiveTransform(source.reshape(-1, 1, 2), truth).reshape(source.shape)
+    fitted, ok = fit_homographies(source, exact)
+    assert ok.all() and np.allclose(fitted, truth, atol=1e-8)
+    noisy = exact + rng.normal(0, 3, exact.shape)
+    fitted, ok = fit_homographies(source, noisy)
+    for k in range(len(source)):
+        opencv, _ = cv2.findHomography(source[k].astype(np.float32), noisy[k].astype(np.float32), 0)
+        ours = cv2.perspectiveTransform(source[k].reshape(-1, 1, 2), fitted[k]).reshape(-1, 2)
+        theirs = cv2.perspectiveTransform(source[k].reshape(-1, 1, 2), opencv).reshape(-1, 2)
+        assert ((ours - noisy[k]) ** 2).sum() <= ((theirs - noisy[k]) ** 2).sum() + 1e-6
+        assert np.abs(ours - theirs).max() < 0.1
+    line = np.stack([np.linspace(0, 100, 6), np.linspace(0, 50, 6)], -1)[None]
+    assert not fit_homographies(line, line + 1)[1][0]

@@ -173,11 +173,88 @@ def _similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.array([[a, -b, shift[0]], [b, a, shift[1]], [0.0, 0.0, 1.0]])
 
 
+def fit_homographies(source: np.ndarray, target: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares homographies taking (K, P, 2) source points onto target points, P >= 4: (K, 3, 3), ok (K,).
+
+    Normalised DLT (Hartley: centroid to 0, mean distance sqrt 2) for the start, then Levenberg-Marquardt
+    steps on the reprojection error, as ``cv2.findHomography(src, dst, 0)`` does, but for K point sets at
+    once (OpenCV's call costs ~0.1-1 ms each, too slow for 50 key frames). Every set runs the same fixed
+    number of steps, so a set's fit does not depend on the others in the batch. ``ok`` is False where the points
+    do not pin a homography (e.g. collinear) or the fit is not finite; those matrices are identities.
+    """
+    source, target = np.asarray(source, np.float64), np.asarray(target, np.float64)
+    count, points = source.shape[:2]
+
+    def normaliser(x: np.ndarray) -> np.ndarray:
+        centre = x.mean(axis=1)
+        spread = np.linalg.norm(x - centre[:, None], axis=-1).mean(axis=1)
+        scale = np.sqrt(2.0) / np.where(spread > 0, spread, 1.0)
+        t = np.zeros((len(x), 3, 3))
+        t[:, 0, 0] = t[:, 1, 1] = scale
+        t[:, :2, 2] = -scale[:, None] * centre
+        t[:, 2, 2] = 1.0
+        return t
+
+    ts, tt = normaliser(source), normaliser(target)
+    xs = source * ts[:, None, [0, 1], [0, 1]] + ts[:, None, :2, 2]
+    xt = target * tt[:, None, [0, 1], [0, 1]] + tt[:, None, :2, 2]
+    ones, zeros = np.ones((count, points)), np.zeros((count, points, 3))
+    homogeneous = np.concatenate([xs, ones[..., None]], axis=-1)
+    rows_x = np.concatenate([homogeneous, zeros, -xt[..., :1] * homogeneous], axis=-1)
+    rows_y = np.concatenate([zeros, homogeneous, -xt[..., 1:] * homogeneous], axis=-1)
+    design = np.concatenate([rows_x, rows_y], axis=1)  # (K, 2P, 9)
+    # The smallest eigenvector of the normal matrix (OpenCV's kernel does the same; the points are normalised).
+    eigenvalues, eigenvectors = np.linalg.eigh(np.einsum("kpi,kpj->kij", design, design))
+    normalised = eigenvectors[:, :, 0].reshape(count, 3, 3)
+    matrices = np.linalg.inv(tt) @ normalised @ ts
+    # 8 unknowns need 8 independent equations: a rank-deficient design (collinear points) pins nothing.
+    ok = eigenvalues[:, 1] > 1e-12 * eigenvalues[:, -1]
+    ok &= np.abs(matrices[:, 2, 2]) > 1e-12
+    matrices = matrices / np.where(ok, matrices[:, 2, 2], 1.0)[:, None, None]
+    h = matrices.reshape(count, 9)[:, :8].copy()
+    x, y = source[..., 0], source[..., 1]
+
+    def residuals(params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        w = params[:, 6, None] * x + params[:, 7, None] * y + 1.0
+        w = np.where(np.abs(w) > 1e-12, w, 1e-12)
+        u = (params[:, 0, None] * x + params[:, 1, None] * y + params[:, 2, None]) / w
+        v = (params[:, 3, None] * x + params[:, 4, None] * y + params[:, 5, None]) / w
+        return u, v, w, np.concatenate([u - target[..., 0], v - target[..., 1]], axis=1)
+
+    damping = np.full(count, 1e-3)
+    u, v, w, r = residuals(h)
+    error = (r * r).sum(axis=1)
+    for _ in range(iterations):
+        jacobian = np.zeros((count, 2 * points, 8))
+        jacobian[:, :points, 0], jacobian[:, :points, 1], jacobian[:, :points, 2] = x / w, y / w, 1.0 / w
+        jacobian[:, points:, 3], jacobian[:, points:, 4], jacobian[:, points:, 5] = x / w, y / w, 1.0 / w
+        jacobian[:, :points, 6], jacobian[:, :points, 7] = -x * u / w, -y * u / w
+        jacobian[:, points:, 6], jacobian[:, points:, 7] = -x * v / w, -y * v / w
+        normal = np.einsum("kpi,kpj->kij", jacobian, jacobian)
+        gradient = np.einsum("kpi,kp->ki", jacobian, r)
+        diagonal = np.einsum("kii->ki", normal)
+        system = normal + (damping[:, None] * (diagonal + 1e-12))[..., None] * np.eye(8)
+        step = np.linalg.solve(system[ok], -gradient[ok][..., None])[..., 0] if ok.any() else np.zeros((0, 8))
+        trial = h.copy()
+        trial[ok] += step
+        tu, tv, tw, tr = residuals(trial)
+        trial_error = (tr * tr).sum(axis=1)
+        better = ok & (trial_error < error)
+        h[better], error[better] = trial[better], trial_error[better]
+        u, v, w, r = np.where(better[:, None], tu, u), np.where(better[:, None], tv, v), np.where(better[:, None], tw, w), \
+            np.where(better[:, None], tr, r)
+        damping = np.where(better, damping / 10.0, damping * 10.0)
+    out = np.concatenate([h, np.ones((count, 1))], axis=1).reshape(count, 3, 3)
+    ok &= np.isfinite(out).all(axis=(1, 2))
+    out[~ok] = np.eye(3)
+    return out, ok
+
+
 def align_boxes(a: FrameObjects, b: FrameObjects) -> np.ndarray:
     """a's boxes mapped into b's image by a transform fitted to the paired box centres.
 
     The richest transform the pairs over-determine, fitted by least squares: homography (5+
-    pairs), else a similarity (3-4 pairs), else a translation (2 pairs). Each warped box is the bounding box of
+    pairs, :func:`fit_homographies`), else a similarity (3-4 pairs), else a translation (2 pairs). Each warped box is the bounding box of
     its warped corners. With fewer than 2 pairs, a's boxes unchanged.
     """
     pairs = _centre_pairs(a, b)
@@ -188,7 +265,8 @@ def align_boxes(a: FrameObjects, b: FrameObjects) -> np.ndarray:
     matrix = None
     # Least squares over all pairs (no RANSAC): a consensus subset could again pin the transform down exactly.
     if len(pairs) >= 5:
-        matrix, _ = cv2.findHomography(source, target, 0)
+        fitted, ok = fit_homographies(source[None], target[None])
+        matrix = fitted[0] if ok[0] else None
     if matrix is None and len(pairs) >= 3:
         matrix = _similarity(source.astype(np.float64), target.astype(np.float64))
     if matrix is None:
@@ -301,8 +379,9 @@ def scores_against(
 
 # ---- the signature index behind ObjectLoopDetector.best_match -------------------------------------------------
 
-# Fast scores are the exact optimum summed in another order: within this of the best they are re-scored exactly.
-_RESCORE_MARGIN = 1e-9
+# Fast scores are the exact optimum summed in another order (and, with align, transforms fitted in a batch rather
+# than one by one): within this of the best they are re-scored exactly.
+_RESCORE_MARGIN = 1e-6
 # Blocks whose pairings number at most this are searched exhaustively (all key frames at once); larger ones
 # go to linear_sum_assignment, key frame by key frame, only where an upper bound says the key frame could win.
 _MAX_PAIRINGS = 120
@@ -362,7 +441,7 @@ def _unique_optimum(block: np.ndarray, maximize: bool) -> np.ndarray:
         return np.ones(len(block), dtype=bool)
     ordered = np.sort(totals, axis=1)
     gap = ordered[:, -1] - ordered[:, -2] if maximize else ordered[:, 1] - ordered[:, 0]
-    return gap > _RESCORE_MARGIN * 1e3
+    return gap > 1e-6
 
 
 class _SignatureGroup:
@@ -505,10 +584,8 @@ def _group_transforms(group: _SignatureGroup, query_sorted: np.ndarray,
     matrices = identity
     fitted = np.zeros(count, dtype=bool)
     if pairs >= 5:
-        for k in range(count):
-            matrix, _ = cv2.findHomography(source[k], target[k], 0)
-            if matrix is not None:
-                matrices[k], fitted[k] = matrix, True
+        homographies, fitted = fit_homographies(source, target)
+        matrices[fitted] = homographies[fitted]
     if pairs >= 3 and not fitted.all():
         s64, t64 = source.astype(np.float64), target.astype(np.float64)
         ms, mt = s64.mean(axis=1, keepdims=True), t64.mean(axis=1, keepdims=True)
