@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_positioning import export_untrained, parse_size  # noqa: E402
 from vloc_runtime.detection import Detector, box_iou, match_by_score  # noqa: E402
 from vloc_runtime.formats import atomic_write_text  # noqa: E402
-from vloc_runtime.images import IMAGE_SUFFIXES  # noqa: E402
+from vloc_runtime.images import IMAGE_SUFFIXES, list_images  # noqa: E402
 from vloc_runtime.model import load_onnx  # noqa: E402
 from vloc_runtime.subcommands import CommandError  # noqa: E402
 
@@ -52,7 +52,7 @@ def calibration_tensors(model_path: Path, image_dir: Path, count: int) -> tuple[
     """The first ``count`` images of ``image_dir`` (sorted), pre-processed by the runtime's own Detector."""
     if not image_dir.is_dir():
         raise CommandError(f"{image_dir}: calibration image folder not found")
-    paths = sorted(p for p in image_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)[:count]
+    paths = list_images(image_dir, required=False)[:count]
     if not paths:
         raise CommandError(f"{image_dir}: no calibration images ({', '.join(sorted(IMAGE_SUFFIXES))})")
     detector = Detector(load_onnx(model_path, "detect"))

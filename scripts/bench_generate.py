@@ -39,8 +39,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error("--images must be at least 1")
     cv2.setNumThreads(args.threads)
 
-    from rich.progress import track
     from vloc_runtime.formats import atomic_write_text
+    from vloc_runtime.progress import progress
 
     from vloc_train.data.synth.camera import camera_pose, default_camera
     from vloc_train.data.synth.conditions import apply_condition, random_condition
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     loop_started = time.perf_counter()
     cpu_started = time.process_time()
     writer = BackgroundWriter()
-    for index, pose in enumerate(track(poses, description="rendering")):
+    for index, pose in enumerate(progress(poses, "rendering", minimum=1)):
         t0 = time.perf_counter()
         view = render(world, camera, pose, visit=index)
         t1 = time.perf_counter()

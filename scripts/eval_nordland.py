@@ -37,11 +37,11 @@ def default_nordland() -> Path:
 
 
 def embed_images(embedder, paths: list[Path], batch_size: int = 64) -> dict[Path, np.ndarray]:
-    from rich.progress import track
+    from vloc_runtime.progress import progress
 
     embeddings: dict[Path, np.ndarray] = {}
     batches = [paths[i : i + batch_size] for i in range(0, len(paths), batch_size)]
-    for batch in track(batches, description="embedding", transient=True):
+    for batch in progress(batches, "embedding", minimum=1):
         images = []
         for path in batch:
             image = cv2.imread(str(path), cv2.IMREAD_COLOR)

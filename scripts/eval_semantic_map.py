@@ -263,7 +263,7 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 def predicted_masks(model: Path, frames: list[FrameFiles], out: Path, class_names: list[str]) -> tuple[Path, dict]:
     """Run the segmentation model once over the images; masks as PNGs (same stems) under ``out``."""
-    from vloc_runtime.images import progress
+    from vloc_runtime.progress import progress
     from vloc_runtime.segmentation import Segmenter
 
     segmenter = Segmenter(model)

@@ -52,21 +52,13 @@ from vloc_runtime.positioning import (
     observations_from_detections,
     read_marker_labels,
 )
+from vloc_runtime.progress import progress
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 from vloc_train.data.synth.markers import dataset_patterns
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from plot_positioning import plot_positions  # noqa: E402
-
-
-def _progress(items, description: str):
-    try:
-        from rich.progress import track
-
-        return track(items, description=description, transient=True)
-    except ImportError:
-        return items
 
 
 def _read_groups(path: Path, images: list[Path]) -> dict[str, list[object]]:
@@ -138,7 +130,7 @@ def run_rows(
                     "source": str(path),
                     "exported_from": model.metadata.get("exported_from"),
                 }
-    for path in _progress(images, "positioning"):
+    for path in progress(images, "positioning", minimum=1):
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         labels = read_marker_labels(
             data / "labels" / split / f"{path.stem}.txt", camera.image_width, camera.image_height

@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 from vloc_runtime.formats import Trajectory, write_markers_csv, write_tum
+from vloc_runtime.progress import progress
 
 
 def flight_poses(
@@ -83,14 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     markers_xy = np.array([[m.x, m.y] for m in world.markers])
     poses, meta = [], []
     path = flight_poses(markers_xy, args.frames, args.altitude, args.tilt, args.legs)
-    try:
-        from rich.progress import track
-    except ImportError:  # pragma: no cover - rich is a vloc-train dependency
-
-        def track(items, description=""):
-            return items
-
-    for frame, (position, yaw) in enumerate(track(path, description="rendering flight")):
+    for frame, (position, yaw) in enumerate(progress(path, "rendering flight", minimum=1)):
         pose = camera_pose(tuple(position), yaw, args.tilt, 0.0)
         view = render(world, camera, pose, visit=0)
         labels = marker_labels(world, camera, view, MIN_VISIBLE)

@@ -18,11 +18,11 @@ from vloc_runtime.calibration import (
     calibrate,
     calibrate_from_detections,
     chessboard_object_points,
-    list_images,
     parse_board_size,
     reprojection_errors,
 )
 from vloc_runtime.formats import read_camera_yaml
+from vloc_runtime.images import list_images
 
 
 def shared_data() -> Path:

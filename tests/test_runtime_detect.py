@@ -76,6 +76,20 @@ def test_runtime_detections_equal_training_predictions(tmp_path, toy, structure,
     assert compared > 0  # the test compared real detections
 
 
+def test_box_iou_numpy_and_torch_equal_torchvision():
+    """The project's two box IoUs (numpy: runtime and mAP; torch: validation NMS) against torchvision's."""
+    import torchvision
+
+    rng = np.random.default_rng(3)
+    corners = rng.uniform(0, 100, (2, 40, 2))
+    boxes = np.concatenate((np.minimum(*corners), np.maximum(*corners) + 1.0), 1)
+    reference = torchvision.ops.box_iou(torch.tensor(boxes), torch.tensor(boxes[:25])).numpy()
+    assert np.allclose(box_iou(boxes, boxes[:25]), reference, atol=1e-12)
+    assert np.allclose(box_ops.box_iou(torch.tensor(boxes), torch.tensor(boxes[:25])).numpy(), reference, atol=1e-9)
+    empty = np.array([[5.0, 5.0, 5.0, 9.0]])  # zero width: IoU 0 against anything, itself included
+    assert box_iou(empty, np.vstack((empty, boxes[:3]))).tolist() == [[0.0, 0.0, 0.0, 0.0]]
+
+
 def test_letterbox_maps_boxes_back_exactly():
     image = np.zeros((90, 160, 3), np.uint8)
     padded, info = letterbox(image, (128, 128))

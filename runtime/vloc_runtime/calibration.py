@@ -19,7 +19,6 @@ import cv2
 import numpy as np
 
 from vloc_runtime.formats import CameraModel
-from vloc_runtime.images import list_images as list_image_files
 
 PATTERNS = ("chessboard", "charuco")
 
@@ -187,11 +186,6 @@ class CalibrationResult:
             "per_view_error_px": self.per_view_error,
             "board_not_found": {str(path): reason for path, reason in self.not_found},
         }
-
-
-def list_images(directory: Path, pattern: str = "*") -> list[Path]:
-    """Image files in ``directory`` matching the glob ``pattern``, sorted by name."""
-    return list_image_files(directory, pattern, CalibrationError)
 
 
 def calibration_flags(

@@ -62,7 +62,10 @@ def xywh_to_xyxy(boxes: np.ndarray) -> np.ndarray:
 
 
 def box_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """Pairwise IoU of xyxy boxes (N, 4) x (M, 4) -> (N, M)."""
+    """Pairwise IoU of xyxy boxes (N, 4) x (M, 4) -> (N, M): no +1 pixel convention (as COCO), 0 for empty boxes.
+
+    The project's one numpy box IoU (runtime matching and NMS, and the training side's mAP).
+    """
     top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
     bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
     intersection = np.clip(bottom_right - top_left, 0, None).prod(-1)

@@ -1,11 +1,8 @@
-"""Image folders as the runtime commands read them: sorted file names, known suffixes, a progress bar."""
+"""Image folders as the project reads them (sorted file names, known suffixes) and images as network input."""
 
 from __future__ import annotations
 
-import sys
-from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -14,31 +11,23 @@ from vloc_runtime.subcommands import CommandError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 
-Item = TypeVar("Item")
 
+def list_images(
+    directory: Path, pattern: str = "*", error: type[Exception] = CommandError, required: bool = True
+) -> list[Path]:
+    """Image files in ``directory`` matching the glob ``pattern`` (``**/*``: every subfolder too), sorted by path.
 
-def list_images(directory: Path, pattern: str = "*", error: type[Exception] = CommandError) -> list[Path]:
-    """Image files in ``directory`` matching the glob ``pattern``, sorted by name; ``error`` if there are none."""
+    ``error(message)`` is raised when the folder does not exist, and when it holds no images unless
+    ``required`` is False (then the list is empty).
+    """
     directory = Path(directory)
     if not directory.is_dir():
         raise error(f"{directory}: image folder not found")
     images = sorted(p for p in directory.glob(pattern) if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if not images:
+    if not images and required:
         matching = f" matching {pattern!r}" if pattern != "*" else ""
         raise error(f"{directory}: no images{matching} ({', '.join(IMAGE_SUFFIXES)})")
     return images
-
-
-def progress(items: Sequence[Item], description: str, minimum: int = 20) -> Iterable[Item]:
-    """A transient progress bar on stderr (stdout may carry results) when rich is installed and it is worth it."""
-    if len(items) < minimum or not sys.stderr.isatty():
-        return items
-    try:  # rich is not a runtime dependency
-        from rich.console import Console
-        from rich.progress import track
-    except ImportError:
-        return items
-    return track(items, description=description, transient=True, console=Console(stderr=True))
 
 
 def image_to_tensor(image_bgr: np.ndarray, input_size: tuple[int, int], interpolation: int) -> np.ndarray:

@@ -669,7 +669,7 @@ def run_odometry(
     progress: bool = True,
 ) -> list[OdometryStep]:
     """Run the odometry over image files (in the given order) with one timestamp each."""
-    from vloc_runtime.images import progress as progress_bar
+    from vloc_runtime.progress import progress as progress_bar
 
     image_paths = [Path(path) for path in image_paths]
     timestamps = [float(stamp) for stamp in timestamps]

@@ -10,6 +10,7 @@ image at the original resolution, its colour rendering, and boxes after Gaussian
 
 from __future__ import annotations
 
+import colorsys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,15 @@ def prepare_segmentation_image(image_bgr: np.ndarray, input_size: tuple[int, int
     The training datamodule calls this very function, so training and runtime see the same tensors.
     """
     return image_to_tensor(image_bgr, input_size, cv2.INTER_LINEAR)
+
+
+def default_palette(count: int) -> list[list[int]]:
+    """Distinct RGB colours (golden-ratio hues) for class lists that bring no palette: the project's one default."""
+    colours = []
+    for index in range(count):
+        red, green, blue = colorsys.hsv_to_rgb((index * 0.618033988749895) % 1.0, 0.65, 0.95)
+        colours.append([round(red * 255), round(green * 255), round(blue * 255)])
+    return colours
 
 
 def colour_mask(class_ids: np.ndarray, palette: list[list[int]], ignore_index: int | None = 255) -> np.ndarray:

@@ -26,7 +26,6 @@ points are reduced to its distinct voxels with ``np.unique`` + ``np.bincount`` f
 
 from __future__ import annotations
 
-import colorsys
 import os
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -43,6 +42,7 @@ from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel, FormatError, Trajectory
 from vloc_runtime.geometry import undistort_points_iterated
 from vloc_runtime.pointcloud import SemanticPointCloud
+from vloc_runtime.segmentation import default_palette
 
 Item = TypeVar("Item")
 Result = TypeVar("Result")
@@ -114,15 +114,6 @@ def transform_points(points: np.ndarray, camera_to_world: np.ndarray) -> np.ndar
 
 
 # ---------------------------------------------------------------- classes and exclusions
-
-
-def default_palette(count: int) -> list[list[int]]:
-    """Distinct RGB colours (golden-ratio hues) for class lists that bring no palette."""
-    colours = []
-    for index in range(count):
-        red, green, blue = colorsys.hsv_to_rgb((index * 0.618033988749895) % 1.0, 0.65, 0.95)
-        colours.append([round(red * 255), round(green * 255), round(blue * 255)])
-    return colours
 
 
 @dataclass(frozen=True)
@@ -715,7 +706,7 @@ def fuse_frames(mapper: SemanticMapper, frames: Sequence[FrameFiles], poses: np.
 
     items: Sequence[tuple[FrameFiles, np.ndarray]] = list(zip(frames, poses))
     if progress_label:
-        from vloc_runtime.images import progress
+        from vloc_runtime.progress import progress
 
         items = progress(items, progress_label, minimum=2)
     for batch, stats in ordered_map(prepare, items, workers):

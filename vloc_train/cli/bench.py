@@ -17,8 +17,8 @@ from typing import Any
 import hydra
 from hydra import compose
 from omegaconf import DictConfig
-from rich.progress import track
 from vloc_runtime.formats import atomic_write_text
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.run import errors, provenance, spine
@@ -47,7 +47,7 @@ def bench(cfg: DictConfig) -> list[dict[str, Any]]:
     sizes = [None] if cfg.bench.imgsz is None else [(int(s), int(s)) for s in spine.as_list(cfg.bench.imgsz)]
     jobs = [(name, size) for name in model_names(cfg) for size in sizes]
     rows = []
-    for name, size in track(jobs, description="benchmarking"):
+    for name, size in progress(jobs, "benchmarking", minimum=1):
         module = spine.build_module(compose(config_name="bench", overrides=[f"model={name}"]))
         module.prepare_untrained_export()
         rows.append(bench_module(module, name, size, int(cfg.bench.warmup), int(cfg.bench.repeats), int(cfg.bench.threads),

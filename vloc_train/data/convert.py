@@ -23,6 +23,8 @@ import numpy as np
 import yaml
 from PIL import Image
 from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.images import list_images
+from vloc_runtime.progress import progress
 
 from vloc_train.data.formats._common import format_error
 from vloc_train.data.formats.coco import find_coco_image, read_coco_json, write_coco_json
@@ -38,7 +40,6 @@ from vloc_train.data.formats.voc import (
     write_voc_xml,
 )
 from vloc_train.data.formats.yolo import (
-    IMAGE_SUFFIXES,
     label_path_for,
     read_yolo_dataset,
     read_yolo_labels,
@@ -61,17 +62,6 @@ class ConversionSummary:
 
     def __str__(self) -> str:
         return f"wrote {self.output} ({', '.join(f'{v} {k}' for k, v in self.counts.items())})"
-
-
-def _progress(items: Sequence, description: str) -> Iterable:
-    if len(items) < PROGRESS_MIN_ITEMS:
-        return items
-    import sys
-
-    from rich.console import Console
-    from rich.progress import track
-
-    return track(items, description=description, console=Console(file=sys.stderr), transient=True)
 
 
 def image_size(path: Path) -> tuple[int, int]:
@@ -140,7 +130,7 @@ def yolo_to_voc(yaml_path: str | os.PathLike, out_dir: str | os.PathLike) -> Con
     summary = ConversionSummary(out_dir)
     for split in dataset.splits:
         images = dataset.images(split)
-        for image_path in _progress(images, f"{split} -> VOC"):
+        for image_path in progress(images, f"{split} -> VOC", minimum=PROGRESS_MIN_ITEMS):
             width, height = image_size(image_path)
             labels = dataset.labels(image_path)
             objects = []
@@ -210,7 +200,7 @@ def voc_to_yolo(
     summary = ConversionSummary(out_dir / "dataset.yaml")
     extra_dirs = [Path(d) for d in image_dirs]
     for split, items in annotations.items():
-        for xml_path, annotation in _progress(items, f"{split} -> YOLO"):
+        for xml_path, annotation in progress(items, f"{split} -> YOLO", minimum=PROGRESS_MIN_ITEMS):
             image_path = find_voc_image(xml_path, annotation, extra_dirs)
             if image_path is None:
                 raise FormatError(
@@ -260,7 +250,7 @@ def yolo_to_coco(yaml_path: str | os.PathLike, out_dir: str | os.PathLike) -> Co
         categories.append(category)
     for split in dataset.splits:
         images, annotations = [], []
-        for image_id, image_path in enumerate(_progress(dataset.images(split), f"{split} -> COCO"), start=1):
+        for image_id, image_path in enumerate(progress(dataset.images(split), f"{split} -> COCO", minimum=PROGRESS_MIN_ITEMS), start=1):
             width, height = image_size(image_path)
             images.append(
                 {
@@ -348,7 +338,7 @@ def coco_to_yolo(
         by_image: dict = {image["id"]: [] for image in data["images"]}
         for annotation in data["annotations"]:
             by_image[annotation["image_id"]].append(annotation)
-        for image in _progress(data["images"], f"{json_path.name} -> YOLO"):
+        for image in progress(data["images"], f"{json_path.name} -> YOLO", minimum=PROGRESS_MIN_ITEMS):
             source = find_coco_image(json_path, image["file_name"], extra_dirs)
             if source is None:
                 raise FormatError(
@@ -465,8 +455,8 @@ def nordland_to_pairs(
             raise FormatError(
                 folder, "Nordland folder not found (expected summer/ and winter/ with matching file names)"
             )
-    summer = {p.name for p in summer_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
-    winter = {p.name for p in winter_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+    summer = {p.name for p in list_images(summer_dir, required=False)}
+    winter = {p.name for p in list_images(winter_dir, required=False)}
     places = sorted(summer & winter)
     if max_places:
         places = places[:max_places]
@@ -479,7 +469,7 @@ def nordland_to_pairs(
     summary.add("summer-only images skipped", len(summer - winter))
     summary.add("winter-only images skipped", len(winter - summer))
     if copy_images:
-        for name in _progress(places, "copying images"):
+        for name in progress(places, "copying images", minimum=PROGRESS_MIN_ITEMS):
             _place_image(summer_dir / name, out_dir / "images" / "summer" / name, True)
             _place_image(winter_dir / name, out_dir / "images" / "winter" / name, True)
         summer_dir, winter_dir = out_dir / "images" / "summer", out_dir / "images" / "winter"
@@ -602,7 +592,7 @@ def camvid_to_segmentation(
     images_dir, labels_dir = source / "images", source / "labels"
     if not images_dir.is_dir() or not labels_dir.is_dir():
         raise FormatError(source, "CamVid folder needs images/ and labels/ (label PNGs of class ids)")
-    images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    images = list_images(images_dir, required=False)
     if not images:
         raise FormatError(images_dir, "no images found")
     names = _camvid_names(source)
@@ -615,7 +605,7 @@ def camvid_to_segmentation(
     summary = ConversionSummary(out_dir / "dataset.yaml")
     lut = np.arange(256, dtype=np.uint8)
     lut[CAMVID_VOID] = ignore_index
-    for image_path, split in zip(_progress(images, "CamVid -> segmentation"), assignment):
+    for image_path, split in zip(progress(images, "CamVid -> segmentation", minimum=PROGRESS_MIN_ITEMS), assignment):
         label_path = labels_dir / f"{image_path.stem}.png"
         label, problem = decode_image(label_path)
         if problem:
@@ -693,10 +683,10 @@ def dota_to_detection(
         raise FormatError(source, "DOTA folder needs images/ and labelTxt/")
     names = list(names or DOTA_NAMES)
     index = {name: i for i, name in enumerate(names)}
-    images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    images = list_images(images_dir, required=False)
     summary = ConversionSummary(out_dir / ("dataset.yaml" if to == "yolo" else f"{split}.json"))
     coco_images, coco_annotations = [], []
-    for image_id, image_path in enumerate(_progress(images, f"DOTA -> {to}"), start=1):
+    for image_id, image_path in enumerate(progress(images, f"DOTA -> {to}", minimum=PROGRESS_MIN_ITEMS), start=1):
         label_path = labels_dir / f"{image_path.stem}.txt"
         if not label_path.is_file():
             raise FormatError(label_path, f"missing DOTA label file for {image_path.name}")

@@ -12,12 +12,13 @@ from pathlib import Path
 
 import numpy as np
 from vloc_runtime.formats import FormatError
+from vloc_runtime.images import list_images
 
 from vloc_train.data.formats.coco import find_coco_image, read_coco_json
 from vloc_train.data.formats.masks import read_segmentation_dataset
 from vloc_train.data.formats.pairs import read_pairs_csv
 from vloc_train.data.formats.voc import find_voc_image, read_voc_xml, voc_splits
-from vloc_train.data.formats.yolo import IMAGE_SUFFIXES, label_path_for, read_yolo_dataset, read_yolo_labels
+from vloc_train.data.formats.yolo import label_path_for, read_yolo_dataset, read_yolo_labels
 from vloc_train.data.validate import detect_targets
 
 
@@ -181,7 +182,7 @@ def load_collections(
             if sequences is None:
                 sequences = Collection("sequence", path)
                 collections.append(sequences)
-            frames = sorted(p for p in (target / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            frames = list_images(target / "images", required=False)
             empty = np.zeros((0, 4))
             name = target.relative_to(path).as_posix() if path.is_dir() else target.name
             sequences.splits[name] = [DetectionSample(frame, np.zeros(0, int), empty) for frame in frames]

@@ -14,9 +14,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 from vloc_runtime.formats import atomic_write_bytes
+from vloc_runtime.segmentation import default_palette
 
 from vloc_train.data.formats.images import decode_image, encode_png
-from vloc_train.data.formats.masks import colorize_mask, default_palette
+from vloc_train.data.formats.masks import colorize_mask
 from vloc_train.data.samples import Collection, DetectionSample, MaskSample, PairSample, load_collections
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX

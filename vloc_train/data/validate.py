@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import os
-import sys
 import threading
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor
@@ -22,6 +21,8 @@ from typing import Any
 import cv2
 import numpy as np
 from vloc_runtime.formats import FormatError, atomic_write_text, read_camera_yaml, read_markers_csv, read_tum
+from vloc_runtime.images import list_images
+from vloc_runtime.progress import progress as show_progress
 
 from vloc_train.data.formats._common import error_detail
 from vloc_train.data.formats.coco import find_coco_image, looks_like_coco, parse_coco_json
@@ -232,21 +233,9 @@ def _run(jobs: list[Callable[[], list[Problem]]], description: str, progress: bo
     results: list[list[Problem]] = []
     with ThreadPoolExecutor(workers) as pool:
         mapped = pool.map(lambda job: job(), jobs)
-        if progress and len(jobs) >= PROGRESS_MIN_ITEMS:
-            from rich.progress import track
-
-            mapped = track(
-                mapped, total=len(jobs), description=description, console=_stderr_console(), transient=True
-            )
-        for result in mapped:
+        for result in show_progress(mapped, description, total=len(jobs), minimum=PROGRESS_MIN_ITEMS, enabled=progress):
             results.append(result)
     return [problem for result in results for problem in result]
-
-
-def _stderr_console():
-    from rich.console import Console
-
-    return Console(file=sys.stderr)
 
 
 # --------------------------------------------------------------------------- pairs
@@ -567,7 +556,7 @@ def validate_sequence(
     folder: Path, report: ValidationReport, images: _ImageChecks, progress: bool = True
 ) -> list[Path]:
     """An image sequence with TUM poses: every image decodes, one pose per image."""
-    sequence = sorted(p for p in (folder / "images").iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    sequence = list_images(folder / "images", required=False)
     report.count("images", len(sequence))
     if not sequence:
         report.add(Problem(str(folder / "images"), None, "no images in the sequence"))

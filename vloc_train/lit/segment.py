@@ -33,12 +33,13 @@ import numpy as np
 import torch
 from torch import nn
 from vloc_runtime.formats import FormatError
+from vloc_runtime.segmentation import default_palette
 
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.segmentation import SegmentationLoss
 from vloc_train.losses.yolov5_detection import YoloV5DetectionLoss
 from vloc_train.metrics.detection import ImageBoxes, evaluate_detections
-from vloc_train.metrics.segmentation import SegmentationScores, default_palette, save_overlay_png
+from vloc_train.metrics.segmentation import SegmentationScores, save_overlay_png
 from vloc_train.models.blocks import fuse_model
 from vloc_train.models.box_ops import batched_nms, box_iou, xywh_to_xyxy
 from vloc_train.models.segmentation import MultiTaskExport, YoloV5MultiTask

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from vloc_runtime.detection import box_iou
 
 IOU_THRESHOLDS = np.linspace(0.5, 0.95, 10)
 RECALL_POINTS = np.linspace(0.0, 1.0, 101)
@@ -31,17 +32,6 @@ class ImageBoxes:
         self.class_ids = np.asarray(self.class_ids, dtype=np.int64).reshape(-1)
         if self.scores is not None:
             self.scores = np.asarray(self.scores, dtype=np.float64).reshape(-1)
-
-
-def pairwise_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU of xyxy boxes (N, 4) x (M, 4) -> (N, M), no +1 pixel convention (as COCO)."""
-    top_left = np.maximum(boxes_a[:, None, :2], boxes_b[None, :, :2])
-    bottom_right = np.minimum(boxes_a[:, None, 2:], boxes_b[None, :, 2:])
-    intersection = np.clip(bottom_right - top_left, 0, None).prod(-1)
-    area_a = np.prod(np.clip(boxes_a[:, 2:] - boxes_a[:, :2], 0, None), -1)
-    area_b = np.prod(np.clip(boxes_b[:, 2:] - boxes_b[:, :2], 0, None), -1)
-    union = area_a[:, None] + area_b[None, :] - intersection
-    return np.where(union > 0, intersection / np.maximum(union, 1e-12), 0.0)
 
 
 def match_image_class(ious: np.ndarray, thresholds: np.ndarray) -> np.ndarray:
@@ -119,7 +109,7 @@ def evaluate_detections(
             order = np.argsort(-pred_scores[in_class], kind="mergesort")[:max_detections]
             det_boxes, det_scores = pred.boxes_xyxy[in_class][order], pred_scores[in_class][order]
             scores_per_class[class_id].append(det_scores)
-            matches_per_class[class_id].append(match_image_class(pairwise_iou(det_boxes, gt_boxes), thresholds))
+            matches_per_class[class_id].append(match_image_class(box_iou(det_boxes, gt_boxes), thresholds))
         _add_to_confusion(confusion, gt, pred.boxes_xyxy, pred_scores, pred.class_ids, confusion_conf)
 
     # COCO AP per class and threshold
@@ -191,7 +181,7 @@ def _add_to_confusion(confusion: np.ndarray, gt: ImageBoxes, boxes: np.ndarray, 
     background = confusion.shape[0] - 1
     keep = scores >= conf
     boxes, class_ids = boxes[keep], class_ids[keep]
-    ious = pairwise_iou(gt.boxes_xyxy, boxes) if len(gt.class_ids) and len(class_ids) else np.zeros((len(gt.class_ids), len(class_ids)))
+    ious = box_iou(gt.boxes_xyxy, boxes) if len(gt.class_ids) and len(class_ids) else np.zeros((len(gt.class_ids), len(class_ids)))
     gt_used, det_used = np.zeros(len(gt.class_ids), bool), np.zeros(len(class_ids), bool)
     for flat in np.argsort(-ious, axis=None, kind="mergesort"):
         gt_index, det_index = np.unravel_index(flat, ious.shape)

@@ -95,16 +95,6 @@ class SegmentationScores:
         return scores_from_confusion(self.confusion, self.ignore_index, self.class_names)
 
 
-def default_palette(num_classes: int) -> list[tuple[int, int, int]]:
-    """Distinct RGB colours (golden-angle hues) for datasets that ship without a palette."""
-    colours = []
-    for index in range(num_classes):
-        hue = int((index * 137.508) % 180)
-        hsv = np.uint8([[[hue, 200 if index % 2 else 255, 255 if index % 3 else 190]]])
-        colours.append(tuple(int(c) for c in cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB)[0, 0]))
-    return colours
-
-
 def colourise(mask: np.ndarray, palette: Sequence[Sequence[int]], ignore_index: int | None = 255) -> np.ndarray:
     """RGB image of a class-id mask; ignored and unknown ids are black."""
     lookup = np.zeros((256, 3), dtype=np.uint8)

@@ -1,6 +1,10 @@
 """Box conversions, pairwise IoU and NMS (hard and Gaussian soft-NMS) in torch.
 
 The runtime has numpy twins in ``vloc_runtime.detection``; a parity test keeps them equal.
+:func:`box_iou` here is the project's only torch box IoU: the validation post-processing
+(soft-NMS, the multi-task module's matching) runs on the network's output tensors where they
+are (GPU included), which the numpy one cannot. Everything on numpy arrays (mAP, the runtime)
+uses ``vloc_runtime.detection.box_iou``.
 """
 
 from __future__ import annotations

@@ -29,11 +29,11 @@ from vloc_runtime.calibration import (
     ViewDetection,
     calibrate,
     calibration_flags,
-    list_images,
     parse_board_size,
     undistort_preview,
 )
 from vloc_runtime.formats import atomic_write_bytes, write_camera_yaml
+from vloc_runtime.images import list_images
 from vloc_runtime.subcommands import CommandError
 
 
@@ -76,7 +76,7 @@ def run(args: argparse.Namespace) -> dict:
     try:
         columns, rows = parse_board_size(args.board)
         spec = BoardSpec(args.pattern, columns, rows, args.square_size, args.marker_size, args.dictionary)
-        images = list_images(args.images, args.glob)
+        images = list_images(args.images, args.glob, error=CalibrationError)
         flags = calibration_flags(args.fix_aspect_ratio, args.zero_tangent, args.rational)
 
         def report(detection: ViewDetection) -> None:

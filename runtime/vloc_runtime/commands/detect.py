@@ -23,7 +23,8 @@ from pathlib import Path
 import cv2
 
 from vloc_runtime.formats import FormatError, atomic_write_text
-from vloc_runtime.images import list_images, progress
+from vloc_runtime.images import list_images
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 
 

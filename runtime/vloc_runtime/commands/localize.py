@@ -56,7 +56,8 @@ from vloc_runtime.formats import (
     read_trajectory,
     write_tum,
 )
-from vloc_runtime.images import list_images, progress
+from vloc_runtime.images import list_images
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 
 ROBUST = ("cauchy", "huber", "geman_mcclure", "none")

@@ -66,6 +66,7 @@ import numpy as np
 from vloc_runtime.formats import FormatError, atomic_write_text
 from vloc_runtime.images import list_images
 from vloc_runtime.loop import BACKENDS
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 
 COLUMNS = ("frame", "image", "best_keyframe", "best_keyframe_image", "distance", "loop", "matched_against")
@@ -77,17 +78,6 @@ def read_frame(path: Path):
     if image is None:
         raise FormatError(path, "cannot decode image (corrupt or not an image)")
     return image
-
-
-class _Progress:
-    """A one-line progress counter on stderr (the runtime carries no progress-bar dependency)."""
-
-    def __init__(self, total: int, label: str, enabled: bool):
-        self.total, self.label, self.enabled = total, label, enabled and sys.stderr.isatty()
-
-    def update(self, done: int) -> None:
-        if self.enabled and (done == self.total or done % 10 == 0):
-            print(f"\r{self.label}: {done}/{self.total}", end="" if done < self.total else "\n", file=sys.stderr, flush=True)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -165,17 +155,14 @@ def _best_matches(args, embedder, frames: list[Path], map_images: list[Path] | N
     detector = LoopDetector(embedder.embedding_dim, embedder.distance, threshold, args.min_gap, args.keyframe_every, args.backend)
     keyframe_names: dict[int, str] = {}
     if map_images is not None:
-        progress = _Progress(len(map_images), "map", not args.quiet)
-        for index, path in enumerate(map_images):
+        for index, path in enumerate(progress(map_images, "map", minimum=1, enabled=not args.quiet)):
             detector.add_keyframe(index, embedder(read_frame(path)), searchable_now=True)
             keyframe_names[index] = str(path)
-            progress.update(index + 1)
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(COLUMNS)
-    progress = _Progress(len(frames), "frames", not args.quiet)
     loops = 0
-    for frame, path in enumerate(frames):
+    for frame, path in enumerate(progress(frames, "frames", minimum=1, enabled=not args.quiet)):
         result = detector.query(frame, embedder(read_frame(path)), store=map_images is None)
         if map_images is None:
             keyframe_names[frame] = str(path)
@@ -190,7 +177,6 @@ def _best_matches(args, embedder, frames: list[Path], map_images: list[Path] | N
             int(result.is_loop),
             matched_against,
         ])  # fmt: skip
-        progress.update(frame + 1)
     return buffer.getvalue(), loops
 
 
@@ -332,9 +318,6 @@ def _frame_objects(args: argparse.Namespace, frames: list[Path]):
     library = read_library(args.library) if args.library is not None else P.library_of_model(detector.model)
     library.check_classes(detector.names, str(args.model))
     detector.conf_threshold = min(detector.conf_threshold, library.confidence_threshold)
-    progress = _Progress(len(frames), "detect", not args.quiet)
-    objects = []
-    for index, path in enumerate(frames):
-        objects.append(P.detected_objects(detector(read_frame(path))))
-        progress.update(index + 1)
+    objects = [P.detected_objects(detector(read_frame(path)))
+               for path in progress(frames, "detect", minimum=1, enabled=not args.quiet)]
     return objects, library

@@ -24,7 +24,8 @@ import cv2
 import numpy as np
 
 from vloc_runtime.formats import FormatError, atomic_write_bytes, atomic_write_text
-from vloc_runtime.images import list_images, progress
+from vloc_runtime.images import list_images
+from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 
 

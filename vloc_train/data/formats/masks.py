@@ -10,7 +10,6 @@ in an image path to find its mask, default ``masks``), and, for multi-task sets,
 
 from __future__ import annotations
 
-import colorsys
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -21,14 +20,15 @@ import cv2
 import numpy as np
 import yaml
 from vloc_runtime.formats import atomic_write_bytes, atomic_write_text
+from vloc_runtime.segmentation import default_palette
 
 from vloc_train.data.formats._common import format_error
 from vloc_train.data.formats.images import decode_image, encode_png
 from vloc_train.data.formats.yolo import (
-    list_images,
     load_dataset_yaml,
     parse_names,
     parse_split_sources,
+    split_source_images,
     yaml_field_line,
 )
 
@@ -38,15 +38,6 @@ SEGMENTATION_KEYS = ("ignore_index", "masks", "palette")
 def looks_like_segmentation_yaml(data: dict[str, Any]) -> bool:
     """A dataset YAML describes a segmentation set when it has mask-specific keys."""
     return any(key in data for key in SEGMENTATION_KEYS) or data.get("task") in ("segment", "segmentation")
-
-
-def default_palette(count: int) -> list[list[int]]:
-    """Distinct RGB colours (golden-ratio hue steps) for classes without a given palette."""
-    colours = []
-    for index in range(count):
-        r, g, b = colorsys.hsv_to_rgb((index * 0.618034) % 1.0, 0.75, 0.95)
-        colours.append([int(r * 255), int(g * 255), int(b * 255)])
-    return colours
 
 
 @dataclass(frozen=True)
@@ -73,7 +64,7 @@ class SegmentationDataset:
             )
         images: list[Path] = []
         for source in self.splits[split]:
-            images.extend(list_images(source))
+            images.extend(split_source_images(source))
         return images
 
     def mask_path_for(self, image_path: str | os.PathLike) -> Path:

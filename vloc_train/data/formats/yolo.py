@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import yaml
 from vloc_runtime.formats import FormatError, atomic_write_text
-from vloc_runtime.images import IMAGE_SUFFIXES
+from vloc_runtime.images import IMAGE_SUFFIXES, list_images
 
 from vloc_train.data.formats._common import format_error, raise_first
 
@@ -105,10 +105,11 @@ def parse_kpt_shape(path: Path, raw: Any) -> tuple[int, int] | None:
     return int(raw[0]), int(raw[1])
 
 
-def list_images(source: Path) -> list[Path]:
-    """Images under a folder (recursive) or listed in a ``.txt`` file, sorted by path."""
+def split_source_images(source: Path) -> list[Path]:
+    """The images one split entry of a dataset YAML names: a folder (every subfolder too, sorted by
+    path), a ``.txt`` list of image paths (relative to the list), or one image."""
     if source.is_dir():
-        return sorted(p for p in source.rglob("*") if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file())
+        return list_images(source, "**/*", required=False)
     if source.is_file() and source.suffix == ".txt":
         base = source.parent
         images = []
@@ -153,7 +154,7 @@ class YoloDataset:
             )
         images: list[Path] = []
         for source in self.splits[split]:
-            images.extend(list_images(source))
+            images.extend(split_source_images(source))
         return images
 
     def labels(self, image_path: Path) -> np.ndarray:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import yaml
+from vloc_runtime.progress import Progress
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.data.synth.io import BackgroundWriter
@@ -37,16 +38,6 @@ GENERATOR_VERSION = 1
 STRUCTURE_PRESETS = ("segmentation", "flight")
 TILT_PRESETS = ("flight",)
 TILT_RANGE_DEG = (10.0, 90.0)
-
-
-class Progress:
-    """Progress reporting hook: the CLI passes a rich bar; the default does nothing."""
-
-    def start(self, total: int, description: str) -> None:  # noqa: B027 - optional hook
-        pass
-
-    def advance(self, steps: int = 1) -> None:  # noqa: B027 - optional hook
-        pass
 
 
 def generator_stamp(preset: str, seed: int, size: str, options: dict[str, object] | None = None) -> dict[str, object]:
@@ -112,7 +103,7 @@ def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "sm
         # One background PNG writer per dataset; leaving the block waits for every pending file.
         with BackgroundWriter() as writer:
             # Options go by keyword and only when set: presets without options keep their signature.
-            write_dataset(staging, int(seed), size, progress or Progress(), writer, **options)
+            write_dataset(staging, int(seed), size, progress or Progress(enabled=False), writer, **options)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

@@ -5,17 +5,9 @@ from __future__ import annotations
 import argparse
 import time
 
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
+from vloc_runtime.progress import Progress
 
 from vloc_train.data.synth.generate import PRESETS, SIZES
-from vloc_train.data.synth.generate import Progress as ProgressHook
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,27 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="flight only: camera tilt below the horizon, 10..90 (default 90 = nadir)")
 
 
-class _RichHook(ProgressHook):
-    def __init__(self, bar: Progress):
-        self.bar = bar
-        self.task = None
-
-    def start(self, total: int, description: str) -> None:
-        self.task = self.bar.add_task(description, total=total)
-
-    def advance(self, steps: int = 1) -> None:
-        if self.task is not None:
-            self.bar.advance(self.task, steps)
-
-
 def run(args: argparse.Namespace) -> int:
     from vloc_train.data.synth.generate import generate
 
     started = time.perf_counter()
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TimeRemainingColumn())
-    with Progress(*columns, transient=False) as bar:
+    with Progress(transient=False) as bar:
         out = generate(args.preset, args.out, seed=args.seed, size=args.size, overwrite=args.overwrite,
-                       progress=_RichHook(bar), structures=args.structures, tilt_deg=args.tilt)
+                       progress=bar, structures=args.structures, tilt_deg=args.tilt)
     print(f"{args.preset} ({args.size}, seed {args.seed}) -> {out}  [{time.perf_counter() - started:.1f} s]")
     return 0

@@ -29,11 +29,11 @@ from pathlib import Path
 
 import numpy as np
 from vloc_runtime.formats import write_tum
+from vloc_runtime.progress import Progress
 
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import Condition, apply_condition
-from vloc_train.data.synth.generate import Progress
 from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_yaml
 from vloc_train.data.synth.presets._common import (
     camera_record,

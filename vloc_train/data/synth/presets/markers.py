@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 from vloc_runtime.formats import write_markers_csv
+from vloc_runtime.progress import Progress
 
 from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
-from vloc_train.data.synth.generate import Progress
 from vloc_train.data.synth.io import BackgroundWriter, write_text, write_yaml
 from vloc_train.data.synth.labels import MIN_VISIBLE, format_voc, format_yolo_pose, marker_labels
 from vloc_train.data.synth.markers import marker_names, write_marker_patterns

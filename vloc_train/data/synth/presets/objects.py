@@ -35,11 +35,11 @@ from pathlib import Path
 
 import numpy as np
 from vloc_runtime.formats import Trajectory, write_tum
+from vloc_runtime.progress import Progress
 
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import camera_pose, default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
-from vloc_train.data.synth.generate import Progress
 from vloc_train.data.synth.io import BackgroundWriter, write_csv, write_text, write_yaml
 from vloc_train.data.synth.labels import BOX_CLASSES, MIN_VISIBLE, Label, format_yolo_boxes, object_labels
 from vloc_train.data.synth.object_scene import (

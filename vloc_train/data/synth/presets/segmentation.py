@@ -23,11 +23,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from vloc_runtime.progress import Progress
 
 from vloc_train.data.synth import classes as C
 from vloc_train.data.synth.camera import default_camera
 from vloc_train.data.synth.conditions import apply_condition, random_condition
-from vloc_train.data.synth.generate import Progress
 from vloc_train.data.synth.io import BackgroundWriter, write_text, write_yaml
 from vloc_train.data.synth.labels import BOX_NAMES, MIN_VISIBLE, format_yolo_boxes, object_labels
 from vloc_train.data.synth.presets._common import (
