@@ -227,6 +227,9 @@ def test_collect_tells_evaluations_from_training_runs(tmp_path: Path) -> None:
     found = collect([tmp_path / "runs"])
     assert [found_run.directory for found_run in found.runs] == [run]
     assert found.evaluations == [evaluation]
+    # A folder inside another path given is no error, and its run counts once.
+    found = collect([tmp_path / "runs", run])
+    assert [found_run.directory for found_run in found.runs] == [run]
 
 
 def test_help_teaches_with_examples() -> None:
@@ -253,5 +256,12 @@ def test_report_of_two_real_tiny_siamese_runs(tmp_path: Path) -> None:
     for line in provenance_lines:
         assert "vloc-train experiment=siamese_yolov5_cpu seed=" in line and "(resolved.yaml agrees)" in line
         assert "OMP_NUM_THREADS=" in line and NOT_RECORDED not in line
+    # The PR figure's AP is recomputed from the saved scores: the run's own test/auc_pr, to the scores' rounding.
+    from vloc_train.metrics.pairs import average_precision
+
+    for job in ("0", "1"):
+        labels, distances = curves.read_pair_scores(tmp_path / "multirun" / job / "plots" / "test_scores.csv")
+        recorded = json.loads((tmp_path / "multirun" / job / "metrics.json").read_text())["test/auc_pr"]
+        assert average_precision(labels, distances) == pytest.approx(recorded, abs=1e-3)
     assert (tmp_path / "report" / "figures" / "table1_curves.png").is_file() and (tmp_path / "report" / "figures" / "table1_pr.png").is_file()
     assert "data:image/png;base64," in (tmp_path / "report" / "report.html").read_text()

@@ -74,9 +74,6 @@ class Found:
     bench_files: list[Path] = field(default_factory=list)
     evaluations: list[Path] = field(default_factory=list)  # vloc-eval folders: listed, never table rows
 
-    def count(self) -> int:
-        return len(self.runs) + sum(len(found) for found in self.systems.values()) + len(self.bench_files) + len(self.evaluations)
-
     def run_by_file(self) -> dict[str, TrainingRun]:
         return {str(run.directory / "metrics.json"): run for run in self.runs}
 
@@ -116,45 +113,52 @@ def _system_kind(path: Path, data: Any) -> str | None:
 def collect(paths: Sequence[Path]) -> Found:
     """Every training run, system-table output and vloc-bench file under ``paths`` (folders or files).
 
-    Raises ``ReportInputError`` for a path that does not exist or under which there is nothing to report.
+    A file under two of the paths counts once. Raises ``ReportInputError`` for a path that does not
+    exist or under which there is nothing to report.
     """
     found = Found()
-    seen: set[Path] = set()
+    recognised: dict[Path, bool] = {}  # resolved file -> whether it is something the report shows
     for path in paths:
         if not path.exists():
             raise ReportInputError(f"{path}: no such file or folder")
-        before = found.count()
         candidates = [path] if path.is_file() else sorted(
             [*path.rglob("metrics.json"), *path.rglob("table3.json"), *path.rglob("object_loops.json"),
              *path.rglob("table.json"), *path.rglob("bench.json")])  # fmt: skip
+        holds_something = False
         for file in candidates:
             resolved = file.resolve()
-            if resolved in seen:
-                continue
-            seen.add(resolved)
-            if file.name == "bench.json":
-                data = _read_json(file)
-                if isinstance(data, dict) and isinstance(data.get("rows"), list):
-                    found.bench_files.append(file)
-                continue
-            if file.name not in ("metrics.json", "table3.json", "object_loops.json", "table.json"):
-                continue
-            data = _read_json(file)
-            if file.name == "metrics.json" and _is_training_metrics(data):
-                found.runs.append(TrainingRun(file.parent, data, run_provenance(file.parent, data)))
-                continue
-            if file.name == "metrics.json" and _is_evaluation(data):
-                found.evaluations.append(file.parent)
-                continue
-            kind = _system_kind(file, data)
-            if kind is not None:
-                found.systems[kind].append(file.parent)
-        if found.count() == before:
+            if resolved not in recognised:
+                recognised[resolved] = _add(found, file)
+            holds_something = holds_something or recognised[resolved]
+        if not holds_something:
             raise ReportInputError(
                 f"{path}: holds no runs (no metrics.json of a vloc-train run, and no table3.json, object_loops.json, "
                 "positioning table.json, semantic-map metrics.json or bench.json)"
             )
     return found
+
+
+def _add(found: Found, file: Path) -> bool:
+    """Put ``file`` where it belongs in ``found``; False when it is none of the files the report shows."""
+    if file.name not in ("metrics.json", "table3.json", "object_loops.json", "table.json", "bench.json"):
+        return False
+    data = _read_json(file)
+    if file.name == "bench.json":
+        if isinstance(data, dict) and isinstance(data.get("rows"), list):
+            found.bench_files.append(file)
+            return True
+        return False
+    if file.name == "metrics.json" and _is_training_metrics(data):
+        found.runs.append(TrainingRun(file.parent, data, run_provenance(file.parent, data)))
+        return True
+    if file.name == "metrics.json" and _is_evaluation(data):
+        found.evaluations.append(file.parent)
+        return True
+    kind = _system_kind(file, data)
+    if kind is not None:
+        found.systems[kind].append(file.parent)
+        return True
+    return False
 
 
 def _hydra_command(directory: Path) -> str | None:

@@ -164,7 +164,8 @@ def pairs_pr_png(scores: Sequence[tuple[str, Path]], title: str) -> bytes | None
 
     figure, axis = plt.subplots(figsize=(6, 5))
     for label, recall, precision in curves:
-        axis.plot(np.r_[0.0, recall], np.r_[precision[0], precision], linewidth=1.0, label=label)
+        # Drawn as the run's own PR plot (vloc_train.lit.siamese): a step curve from precision 1 at recall 0.
+        axis.step(np.r_[0.0, recall], np.r_[1.0, precision], where="pre", linewidth=1.0, label=label)
     axis.set(xlabel="recall", ylabel="precision", xlim=(0, 1), ylim=(0, 1.02), title=title)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=7, loc="lower left")

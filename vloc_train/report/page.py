@@ -26,7 +26,6 @@ figure { display: inline-block; margin: 0.5em 1em 0.5em 0; vertical-align: top; 
 figure img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { font-size: 0.8em; color: #555; max-width: 640px; }
 h2 { border-bottom: 2px solid #ddd; padding-bottom: 0.2em; margin-top: 2em; }
-.missing { color: #a33; }
 """
 
 
@@ -75,7 +74,7 @@ class Page:
                 body.append(f'<figure><img alt="{html.escape(block.caption, quote=True)}" src="data:image/png;base64,{data}">'
                             f"<figcaption>{html.escape(block.caption)}</figcaption></figure>")  # fmt: skip
             else:
-                body.append(md.markdown(block, extensions=["tables"]))
+                body.append(md.markdown(_lists_apart(block), extensions=["tables", "fenced_code"]))
         return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
                 f"<title>{html.escape(self.title)}</title><style>{_STYLE}</style></head><body>\n"
                 + "\n".join(body) + "\n</body></html>\n")  # fmt: skip
@@ -94,6 +93,17 @@ class Page:
 
 def _one_line(text: str) -> str:
     return " ".join(text.replace("[", "(").replace("]", ")").split())
+
+
+def _lists_apart(markdown: str) -> str:
+    """A blank line before a list that follows a paragraph line: python-markdown, unlike GitHub, needs one."""
+    lines, previous = [], ""
+    for line in markdown.splitlines():
+        if line.startswith("- ") and previous.strip() and not previous.startswith(("- ", "  ")):
+            lines.append("")
+        lines.append(line)
+        previous = line
+    return "\n".join(lines) + "\n"
 
 
 def demote_headings(markdown: str, levels: int = 3) -> str:
