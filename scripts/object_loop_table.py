@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     names = list(spec["names"])
     detector = Detector(load_onnx(args.detector, "detect"))
     library = read_library(args.library) if args.library else P.library_of_model(detector.model)
-    detector.conf_threshold = min(detector.conf_threshold, library.confidence_threshold)
+    detector.conf_threshold = min(detector.conf_threshold, library.lowest_threshold)
     embedder = SiameseEmbedder(args.siamese)
     truth = P.read_loop_truth(args.dataset / "loop_truth" / f"{args.split}.csv")
     visits = sorted(_visits(args.dataset, args.split), key=lambda row: row["image"])

@@ -239,3 +239,18 @@ def test_batched_homography_fit_is_the_least_squares_fit_opencv_finds():
         assert np.abs(ours - theirs).max() < 0.1
     line = np.stack([np.linspace(0, 100, 6), np.linspace(0, 50, 6)], -1)[None]
     assert not fit_homographies(line, line + 1)[1][0]
+
+
+def test_per_class_thresholds_filter_each_class_and_round_trip():
+    library = SemanticLibrary("lib", ("chair", "sofa"), ("person",), 0.5, {}, {"sofa": 0.8})
+    objects = FrameObjects(np.array([[0, 0, 10, 10], [5, 5, 20, 20], [1, 1, 9, 9]], float),
+                           ("chair", "sofa", "sofa"), np.array([0.6, 0.7, 0.9]))
+    kept = place_objects(objects, library)
+    assert kept.class_names == ("chair", "sofa") and np.allclose(kept.scores, [0.6, 0.9])
+    assert library.threshold_of("chair") == 0.5 and library.lowest_threshold == 0.5
+    assert SemanticLibrary.from_json(library.to_json()) == library
+    assert "class_thresholds" not in LIBRARY.to_mapping()  # libraries without them keep their JSON
+    with pytest.raises(InputError, match="non-static classes: person"):
+        SemanticLibrary("lib", ("chair",), ("person",), 0.5, {}, {"person": 0.3})
+    with pytest.raises(InputError, match=r"not in \[0, 1\]: chair"):
+        SemanticLibrary("lib", ("chair",), ("person",), 0.5, {}, {"chair": 1.5})

@@ -97,9 +97,10 @@ class FrameObjects:
 
 
 def place_objects(objects: FrameObjects, library: SemanticLibrary) -> FrameObjects:
-    """The objects that describe the place: confident enough and of a static class (canonical names)."""
+    """The objects that describe the place: confident enough (the class's threshold) and of a static class
+    (canonical names)."""
     keep = [index for index, name in enumerate(objects.class_names)
-            if objects.scores[index] >= library.confidence_threshold and library.is_static(name)]
+            if library.is_static(name) and objects.scores[index] >= library.threshold_of(name)]
     return FrameObjects(objects.boxes[keep], tuple(library.canonical(objects.class_names[i]) for i in keep),
                         objects.scores[keep])
 

@@ -2,8 +2,9 @@
 
 A library lists ``static`` classes (furniture, buildings, trees: they stay put, so they can
 recognise a place), ``dynamic`` classes (people, animals, things carried around: never part of
-a place's description) and the detector confidence an object needs to count. ``aliases`` map a
-detector's own class names onto the library's (``tvmonitor`` -> ``tv``).
+a place's description) and the detector confidence an object needs to count (one threshold, or per
+static class in ``class_thresholds``: a detector is surer of some classes than of others). ``aliases``
+map a detector's own class names onto the library's (``tvmonitor`` -> ``tv``).
 
 Libraries live in the Hydra config group ``configs/library/`` on the training side and travel in
 an ONNX file's metadata as the JSON of :meth:`SemanticLibrary.to_json` (key ``semantic_library``),
@@ -31,6 +32,7 @@ class SemanticLibrary:
     dynamic: tuple[str, ...]
     confidence_threshold: float
     aliases: Mapping[str, str] = field(default_factory=dict)
+    class_thresholds: Mapping[str, float] = field(default_factory=dict)  # static class -> its own confidence
 
     def __post_init__(self) -> None:
         # Hydra instantiates this class from configs/library/ with lists and DictConfig values.
@@ -46,9 +48,26 @@ class SemanticLibrary:
             raise InputError(
                 f"semantic library {self.name!r}: confidence_threshold {self.confidence_threshold} is not in [0, 1]"
             )
+        thresholds = {str(key): float(value) for key, value in dict(self.class_thresholds or {}).items()}
+        object.__setattr__(self, "class_thresholds", thresholds)
+        unknown = sorted(set(thresholds) - set(self.static))
+        if unknown:
+            raise InputError(f"semantic library {self.name!r}: class_thresholds for non-static classes: {', '.join(unknown)}")
+        outside = sorted(name for name, value in thresholds.items() if not 0.0 <= value <= 1.0)
+        if outside:
+            raise InputError(f"semantic library {self.name!r}: class_thresholds not in [0, 1]: {', '.join(outside)}")
 
     def canonical(self, class_name: str) -> str:
         return self.aliases.get(class_name, class_name)
+
+    def threshold_of(self, class_name: str) -> float:
+        """The confidence a detection of ``class_name`` needs (its own threshold, else the library's)."""
+        return self.class_thresholds.get(self.canonical(class_name), self.confidence_threshold)
+
+    @property
+    def lowest_threshold(self) -> float:
+        """The lowest confidence any class needs (what a detector must at least keep)."""
+        return min([self.confidence_threshold, *self.class_thresholds.values()])
 
     def is_static(self, class_name: str) -> bool:
         """Only static classes describe a place; dynamic and unknown classes never do."""
@@ -60,11 +79,14 @@ class SemanticLibrary:
         if missing:
             raise InputError(f"{source}: missing field(s) {', '.join(missing)}")
         return cls(str(values["name"]), values["static"], values["dynamic"], float(values["confidence_threshold"]),
-                   values.get("aliases") or {})
+                   values.get("aliases") or {}, values.get("class_thresholds") or {})
 
     def to_mapping(self) -> dict[str, Any]:
-        return {"name": self.name, "static": list(self.static), "dynamic": list(self.dynamic),
-                "confidence_threshold": self.confidence_threshold, "aliases": dict(self.aliases)}
+        mapping = {"name": self.name, "static": list(self.static), "dynamic": list(self.dynamic),
+                   "confidence_threshold": self.confidence_threshold, "aliases": dict(self.aliases)}
+        if self.class_thresholds:  # libraries without them keep their JSON (ONNX metadata) as before
+            mapping["class_thresholds"] = dict(self.class_thresholds)
+        return mapping
 
     def to_json(self) -> str:
         return json.dumps(self.to_mapping(), sort_keys=True)

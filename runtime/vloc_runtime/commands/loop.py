@@ -317,7 +317,7 @@ def _frame_objects(args: argparse.Namespace, frames: list[Path]):
     detector = Detector(load_onnx(args.model, "detect"))
     library = read_library(args.library) if args.library is not None else P.library_of_model(detector.model)
     library.check_classes(detector.names, str(args.model))
-    detector.conf_threshold = min(detector.conf_threshold, library.confidence_threshold)
+    detector.conf_threshold = min(detector.conf_threshold, library.lowest_threshold)
     objects = [P.detected_objects(detector(read_frame(path)))
                for path in progress(frames, "detect", minimum=1, enabled=not args.quiet)]
     return objects, library
