@@ -114,6 +114,28 @@ def test_table6_rows_pool_the_seeds_with_provenance_and_the_paper_beside(tmp_pat
     assert "report:" in stdout
 
 
+def test_bench_json_fills_the_cost_columns_at_the_size_asked(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    make_run(runs, "yolov8n_cpu", 1, {"test/map50": 0.5, "test/map50_95": 0.25}, tags=["seed002"])
+    def bench_row(imgsz: int, fps: float) -> dict:
+        return {"model": "yolov8n", "imgsz": [imgsz, imgsz], "params": 3_000_000, "params_fused": 2_990_000, "size_mb": 12.0,
+                "gflops": 8.7, "onnxruntime": {"latency_ms_infer": 10.0, "fps": fps}}  # fmt: skip
+    bench = tmp_path / "bench" / "bench.json"
+    bench.parent.mkdir()
+    bench.write_text(json.dumps({"git_sha": "x", "threads": 2, "rows": [bench_row(640, 11.5), bench_row(320, 42.5)]}))
+    code, _, stderr, out = _report(tmp_path, runs, extra=("--bench", str(bench), "--bench-imgsz", "320"))
+    assert code == 0, stderr
+    markdown = (out / "report.md").read_text()
+    row = next(line for line in _section(markdown, "Table 6").splitlines() if line.startswith("| YOLOv8n |"))
+    assert "| 42.5 |" in row and "| 11.5 |" not in row
+    assert f"`{bench}`" in markdown
+    # Found under the paths without --bench: the first row per model.
+    code, _, stderr, out = _report(tmp_path, runs, tmp_path / "bench")
+    assert code == 0, stderr
+    row = next(line for line in _section((out / "report.md").read_text(), "Table 6").splitlines() if line.startswith("| YOLOv8n |"))
+    assert "| 11.5 |" in row
+
+
 def test_a_changed_resolved_config_is_flagged(tmp_path: Path) -> None:
     run = make_run(tmp_path / "runs", "yolov8n_cpu", 1, {"test/map50": 0.5}, tags=["seed002"])
     resolved = run / ".hydra" / provenance.RESOLVED_CONFIG
