@@ -19,8 +19,10 @@ Rows (every one on the same images, camera.yaml and markers.csv):
   read from the printed bits: the dataset's marker_patterns.json, else the synthetic world's code
   book), and refined with the detector's classes as ids.
 
-Per row: mean absolute error per axis (cm, as seed 002 Tables 8-9), mean 3D error and the
-share of frames localised, overall and per camera angle and altitude (from
+Per row: mean absolute error per axis (cm, as seed 002 Tables 8-9), mean 3D error, the
+share of frames localised and of the localisable frames localised (at least 4 markers whole
+in view in the labels), the failures by status (JSON: all, localisable, others), overall
+and per camera angle and altitude (from
 ``meta/<split>.csv``). Writes ``table.md``, ``table.json``, one ``trajectory.tum`` per row
 and ``positions.png`` (estimated vs true X, Y, Z, like the paper's Fig. 7). The JSON
 records each detector file's ``exported_from`` metadata, i.e. which checkpoint made it.
@@ -45,10 +47,12 @@ from vloc_runtime.formats import (
     read_trajectory,
     write_tum,
 )
+from vloc_runtime.marker_observations import localisable_mask
 from vloc_runtime.positioning import (
     MarkerObservation,
     MarkerPositioner,
     PoseEstimate,
+    localisation_rates,
     observations_from_detections,
     read_marker_labels,
 )
@@ -94,6 +98,8 @@ def run_rows(
     if len(truth) < len(images):
         raise SystemExit(f"{data}/poses/{split}.txt: {len(truth)} poses for {len(images)} images")
     true_positions = truth.positions[: len(images)]
+    # Localisable: at least 4 markers whole in view (all 5 keypoints visible in the labels).
+    localisable = localisable_mask([data / "labels" / split / f"{p.stem}.txt" for p in images])
     groups = _read_groups(data / "meta" / f"{split}.csv", images)
     patterns = dataset_patterns(data)
     positioners = {
@@ -159,10 +165,8 @@ def run_rows(
     results = {}
     for name, estimates in rows.items():
         report = positioning_report([e.position if e.ok else None for e in estimates], true_positions, groups)
-        statuses: dict[str, int] = {}
-        for estimate in estimates:
-            statuses[estimate.status] = statuses.get(estimate.status, 0) + 1
-        results[name] = {**report, **sources[name], "status_counts": statuses}
+        rates = localisation_rates(estimates, localisable)
+        results[name] = {**report, **sources[name], **{k: v for k, v in rates.items() if k not in report}}
     return {"data": str(data), "split": split, "frames": len(images), "rows": results,
             "_estimates": rows, "_truth": Trajectory(np.arange(len(images), dtype=float), true_positions, truth.quaternions[: len(images)])}  # fmt: skip
 
@@ -176,12 +180,17 @@ def markdown(result: dict) -> str:
         f"Positioning on `{result['data']}` split `{result['split']}` ({result['frames']} frames). "
         "Mean absolute error per axis over localised frames (cm); paper goal < 5.5 cm per axis, ours < 2 cm with Lightv8n.",
         "",
-        "| row | X (cm) | Y (cm) | Z (cm) | 3D (cm) | localised |",
-        "|---|---|---|---|---|---|",
+        "| row | X (cm) | Y (cm) | Z (cm) | 3D (cm) | localised | localisable localised | failures (localisable) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, row in result["rows"].items():
+        localisable = ""
+        if row.get("localisable_frames"):
+            localisable = (f"{100 * row['localised_share_localisable']:.1f}% "
+                           f"({row['localised_localisable']}/{row['localisable_frames']})")  # fmt: skip
+        failures = ", ".join(f"{k} {v}" for k, v in row.get("status_counts_localisable", {}).items() if k != "ok") or "-"
         lines.append(f"| {name} | {_cell(row['err_x_cm'])} | {_cell(row['err_y_cm'])} | {_cell(row['err_z_cm'])} | "
-                     f"{_cell(row['err_3d_cm'])} | {100 * row['localised_share']:.1f}% |")  # fmt: skip
+                     f"{_cell(row['err_3d_cm'])} | {100 * row['localised_share']:.1f}% | {localisable} | {failures} |")  # fmt: skip
     for group, title in (("by_tilt_deg", "camera angle (deg)"), ("by_altitude_m", "altitude (m)")):
         first = next(iter(result["rows"].values()))
         if group not in first:

@@ -461,8 +461,11 @@ def test_plot_and_table_scripts_write_their_files(tmp_path: Path) -> None:
     assert image is not None and image.shape[0] > 400
     row = {"err_x_cm": 1.0, "err_y_cm": 2.0, "err_z_cm": 3.0, "err_3d_cm": 4.0, "localised_share": 0.5,
            "by_tilt_deg": {"45": {"err_x_cm": 1.0, "err_y_cm": 2.0, "err_z_cm": 3.0, "err_3d_cm": 4.0, "localised_share": 0.5}}}  # fmt: skip
+    row.update(localisable_frames=2, localised_localisable=1, localised_share_localisable=0.5,
+               status_counts_localisable={"ok": 1, "inconsistent": 1})  # fmt: skip
     text = markdown({"data": "d", "split": "test", "frames": 2, "rows": {"oracle corners": row}})
-    assert "| oracle corners | 1.00 | 2.00 | 3.00 | 4.00 | 50.0% |" in text and "| 45 |" in text
+    assert "| oracle corners | 1.00 | 2.00 | 3.00 | 4.00 | 50.0% | 50.0% (1/2) | inconsistent 1 |" in text
+    assert "| 45 |" in text
 
 
 @pytest.mark.slow

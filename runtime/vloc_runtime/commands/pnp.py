@@ -8,11 +8,16 @@ Examples::
         --truth datasets/markers/poses/test.txt --keypoints refined --out outputs/pnp/lightv8n
     # geometry only: ground-truth boxes (or corners) from the labels instead of a detector
     vloc-runtime pnp --oracle-labels datasets/markers/labels/test --keypoints label-corners ...
+    # two threads: the network on frame t+1 while frame t's keypoints and pose are solved (same poses)
+    vloc-runtime pnp --model lightv8n.onnx --pipeline --threads 1 ...
 
 Writes ``OUT/trajectory.tum`` (localised frames; timestamp = frame index in sorted
 file-name order, as the dataset's poses.txt), ``OUT/poses.csv`` (every frame: status,
 position, orientation, markers used, reprojection error, and errors when --truth is
-given) and, with --truth, ``OUT/metrics.json``; the JSON summary is printed on stdout.
+given) and, with --truth, ``OUT/metrics.json``; the JSON summary is printed on stdout. It
+holds the share of frames localised, and of the localisable ones (at least 4 markers whole in
+view according to the ground-truth labels, ``--labels``, found by themselves in the markers
+dataset layout), the failures by status, and each stage's p50 / p95 time.
 Frames that cannot be solved (too few markers, collinear markers, unknown ids, a pose
 below the ground) get a status and the run goes on.
 """
@@ -42,15 +47,22 @@ from vloc_runtime.formats import (
     write_tum,
 )
 from vloc_runtime.images import list_images
+from vloc_runtime.marker_observations import localisable_mask
 from vloc_runtime.positioning import (
     KEYPOINT_MODES,
-    STATUSES,
     MarkerPositioner,
     PoseEstimate,
+    localisation_rates,
     read_marker_labels,
     read_marker_patterns,
 )
-from vloc_runtime.positioning_pipeline import PositioningPipeline
+from vloc_runtime.positioning_pipeline import (
+    STAGES,
+    FrameResult,
+    PositioningPipeline,
+    run_pipelined,
+    run_sequential,
+)
 from vloc_runtime.progress import progress
 from vloc_runtime.subcommands import CommandError
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
@@ -119,6 +131,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--oracle-labels", type=Path, metavar="DIR", help="YOLO labels to use instead of the detector's boxes"
     )
     parser.add_argument(
+        "--labels",
+        type=Path,
+        metavar="DIR",
+        help="ground-truth YOLO pose labels, to count the localisable frames (>= 4 markers whole in view; "
+        "default: <set>/labels/<split> next to --images, if present)",
+    )
+    parser.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="run the network (and image reading) of frame t+1 on a second thread while frame t's keypoints and "
+        "pose are solved: the same poses, faster on 2+ cores",
+    )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        help="onnxruntime intra-op threads (default: its own, all cores; with --pipeline, 1 leaves a core to the "
+        "geometry)",
+    )
+    parser.add_argument(
         "--meta",
         type=Path,
         help="per-image CSV with tilt_deg, altitude_m (default: <set>/meta/<split>.csv if present)",
@@ -145,6 +176,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=3.0,
         help="a pose whose reprojection RMS exceeds this (px) is reported as 'inconsistent' (default 3)",
     )
+
+
+def default_labels_path(images: Path) -> Path | None:
+    """``<set>/images/<split>`` -> ``<set>/labels/<split>`` (the markers dataset layout)."""
+    if images.parent.name == "images":
+        candidate = images.parent.parent / "labels" / images.name
+        return candidate if candidate.is_dir() else None
+    return None
 
 
 def default_meta_path(images: Path) -> Path | None:
@@ -211,12 +250,26 @@ def read_groups(
     return groups
 
 
-def make_detector(model: Path, score_threshold: float | None = None):
+def make_detector(model: Path, score_threshold: float | None = None, threads: int | None = None):
     """The runtime's marker detector over an exported ``detect`` ONNX file (metadata checked on load)."""
     from vloc_runtime.detection import Detector
     from vloc_runtime.model import load_onnx
 
-    return Detector(load_onnx(model, "detect"), conf_threshold=score_threshold)
+    return Detector(load_onnx(model, "detect", threads=threads), conf_threshold=score_threshold)
+
+
+def stage_percentiles(results: list[FrameResult]) -> dict[str, dict[str, float]]:
+    """p50 / p95 / mean wall time (ms) of each stage over the frames."""
+    summary = {}
+    for stage in STAGES:
+        values = [r.stage_ms[stage] for r in results if stage in r.stage_ms]
+        if values:
+            summary[stage] = {
+                "p50": float(np.percentile(values, 50)),
+                "p95": float(np.percentile(values, 95)),
+                "mean": float(np.mean(values)),
+            }
+    return summary
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -231,6 +284,13 @@ def run(args: argparse.Namespace) -> dict:
         raise CommandError("give --model (a detector ONNX file) or --oracle-labels (ground-truth boxes)")
     if args.oracle_labels is not None and not args.oracle_labels.is_dir():
         raise CommandError(f"{args.oracle_labels}: not a directory of YOLO label files")
+    if args.pipeline and args.oracle_labels is not None:
+        raise CommandError("--pipeline overlaps the detector with the geometry; it needs --model, not --oracle-labels")
+    if args.threads is not None and args.threads < 1:
+        raise CommandError(f"--threads {args.threads}: expected at least 1")
+    labels_dir = args.labels or default_labels_path(args.images)
+    if args.labels is not None and not args.labels.is_dir():
+        raise CommandError(f"{args.labels}: not a directory of YOLO label files")
     truth = read_trajectory(args.truth) if args.truth else None
     if truth is not None and len(truth) != len(images):
         raise CommandError(
@@ -265,14 +325,12 @@ def run(args: argparse.Namespace) -> dict:
         identify_markers=not args.trust_detector_ids,
     )
     pipeline = (
-        PositioningPipeline(make_detector(args.model, args.score_threshold), positioner)
+        PositioningPipeline(make_detector(args.model, args.score_threshold, args.threads), positioner)
         if args.oracle_labels is None
         else None
     )
 
-    estimates: list[PoseEstimate] = []
-    started = time.perf_counter()
-    for path in progress(images, "pnp", minimum=1):
+    def read(path: Path) -> np.ndarray:
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if image is None:
             raise CommandError(f"{path}: not a readable image")
@@ -281,14 +339,23 @@ def run(args: argparse.Namespace) -> dict:
                 f"{path}: image is {image.shape[1]}x{image.shape[0]} but {args.camera} describes "
                 f"{camera.image_width}x{camera.image_height}; calibrate this camera mode or resize consistently"
             )
-        if pipeline is None:
+        return image
+
+    results: list[FrameResult] = []
+    started = time.perf_counter()
+    if pipeline is None:
+        for path in progress(images, "pnp", minimum=1):
             label = args.oracle_labels / f"{path.stem}.txt"
-            estimates.append(
-                positioner.estimate(read_marker_labels(label, camera.image_width, camera.image_height), image)
-            )
-        else:
-            estimates.append(pipeline(image))
+            observations = read_marker_labels(label, camera.image_width, camera.image_height)
+            results.append(FrameResult(positioner.estimate(observations, read(path))))
+    else:
+        runner = run_pipelined if args.pipeline else run_sequential
+        # Images are read by the runner's network side (a second thread with --pipeline).
+        frames = runner(pipeline, (read(path) for path in images))
+        for result in progress(frames, "pnp", minimum=1, total=len(images)):
+            results.append(result)
     elapsed = time.perf_counter() - started
+    estimates = [r.estimate for r in results]
 
     args.out.mkdir(parents=True, exist_ok=True)
     localised = [i for i, e in enumerate(estimates) if e.ok]
@@ -300,15 +367,23 @@ def run(args: argparse.Namespace) -> dict:
     write_tum(args.out / "trajectory.tum", trajectory)
     atomic_write_text(args.out / "poses.csv", _poses_csv(images, estimates, truth))
 
-    counts = {status: sum(e.status == status for e in estimates) for status in STATUSES}
+    localisable = (
+        localisable_mask([labels_dir / f"{path.stem}.txt" for path in images]) if labels_dir is not None else None
+    )
+    rates = localisation_rates(estimates, localisable)
     summary: dict = {
         "frames": len(images),
-        "status_counts": {k: v for k, v in counts.items() if v},
+        "status_counts": rates["status_counts"],
+        **{key: value for key, value in rates.items() if key not in ("frames", "status_counts", "localised", "localised_share")},
+        "labels": str(labels_dir) if labels_dir is not None else None,
         "keypoints": args.keypoints,
         "source": "oracle-labels" if pipeline is None else str(args.model),
         "patterns": str(patterns_path) if patterns else None,
-        # Frames per second of the whole loop (image read, detection, keypoints, PnP), one at a time.
+        # Frames per second of the whole loop (image read, detection, keypoints, PnP).
         "fps": len(images) / elapsed if elapsed > 0 else math.nan,
+        "pipelined": bool(args.pipeline),
+        "onnxruntime_threads": args.threads,
+        "stage_ms": stage_percentiles(results),
         "trajectory": str(args.out / "trajectory.tum"),
         "poses_csv": str(args.out / "poses.csv"),
     }

@@ -1,0 +1,128 @@
+"""The pipelined positioning runner: the same poses as the sequential one, in order; errors and early stops."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_pnp import MARKERS, POSES, look_at, project_observations, render_markers
+from vloc_runtime.detection import Detections
+from vloc_runtime.errors import InputError
+from vloc_runtime.formats import CameraModel
+from vloc_runtime.positioning import MarkerPositioner, localisation_rates
+from vloc_runtime.positioning_pipeline import STAGES, PositioningPipeline, run_pipelined, run_sequential
+
+CAMERA = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+
+
+class ScriptedDetector:
+    """A stand-in for ``Detector``: each frame's true boxes, after a varying delay in ``infer`` (as a network's).
+
+    The frame is recognised by its pixels (each rendered frame differs), so the answer cannot
+    come from call order: a runner that mixed frames up would get another frame's boxes.
+    """
+
+    def __init__(self, frames: list[np.ndarray], poses: list[np.ndarray]):
+        self.by_frame = {frame.tobytes(): index for index, frame in enumerate(frames)}
+        self.boxes = [project_observations(pose, CAMERA) for pose in poses]
+        self.infer_threads: set[str] = set()
+
+    def preprocess(self, image_bgr: np.ndarray):
+        return np.array([self.by_frame[image_bgr.tobytes()]]), None
+
+    def infer(self, tensor: np.ndarray) -> list[np.ndarray]:
+        self.infer_threads.add(threading.current_thread().name)
+        time.sleep(0.002 * (int(tensor[0]) % 3))
+        return [tensor]
+
+    def postprocess(self, outputs: list[np.ndarray], context) -> Detections:
+        observations = self.boxes[int(outputs[0][0])]
+        return Detections(
+            np.array([o.box_xyxy for o in observations]),
+            np.full(len(observations), 0.9),
+            np.array([o.marker_id for o in observations]),
+            [str(i) for i in range(10)],
+        )
+
+
+@pytest.fixture(scope="module")
+def scene():
+    poses = POSES + [look_at(np.array([0.5, -2.0, 5.0]), np.array([0.2, 0.1, 0.0]))]
+    frames = [render_markers(pose, CAMERA, seed=index) for index, pose in enumerate(poses)]
+    return frames, poses
+
+
+def test_pipelined_runner_gives_the_sequential_poses_in_order(scene) -> None:
+    frames, poses = scene
+    detector = ScriptedDetector(frames, poses)
+    pipeline = PositioningPipeline(detector, MarkerPositioner(CAMERA, MARKERS, "refined"))
+    order = [0, 1, 2, 3, 2, 0, 3, 1]  # repeats, so a frame's result cannot be told by position alone
+    sequential = list(run_sequential(pipeline, [frames[i] for i in order]))
+    pipelined = list(run_pipelined(pipeline, [frames[i] for i in order]))
+    assert len(pipelined) == len(sequential) == len(order)
+    for index, (a, b) in zip(order, zip(sequential, pipelined)):
+        assert a.estimate.status == b.estimate.status == "ok"
+        assert np.array_equal(a.estimate.position, b.estimate.position)
+        assert np.array_equal(a.estimate.quaternion, b.estimate.quaternion)
+        assert a.estimate.markers_used == b.estimate.markers_used
+        assert np.linalg.norm(b.estimate.position - poses[index][:3, 3]) < 0.05
+        assert set(b.stage_ms) == set(STAGES) and all(v >= 0 for v in b.stage_ms.values())
+    # The network half ran on the runner's own thread, not the caller's.
+    assert "vloc-positioning-network" in detector.infer_threads
+    assert localisation_rates([r.estimate for r in pipelined], [True] * 4 + [False] * 4)["localised_localisable"] == 4
+
+
+def test_pipelined_runner_reraises_an_error_of_the_frame_source_in_order(scene) -> None:
+    frames, poses = scene
+    pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
+
+    def source():
+        yield frames[0]
+        yield frames[1]
+        raise OSError("frame 2: unreadable")
+
+    received = []
+    with pytest.raises(OSError, match="frame 2: unreadable"):
+        for result in run_pipelined(pipeline, source()):
+            received.append(result)
+    assert len(received) == 2
+
+
+def test_closing_the_pipelined_runner_early_stops_its_thread(scene) -> None:
+    frames, poses = scene
+    pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
+    before = {t.name for t in threading.enumerate()}
+    runner = run_pipelined(pipeline, (frames[i % 4] for i in range(1000)), queue_depth=1)
+    next(runner)
+    runner.close()
+    assert "vloc-positioning-network" not in {t.name for t in threading.enumerate()} - before
+    with pytest.raises(InputError, match="queue_depth 0"):
+        next(run_pipelined(pipeline, frames, queue_depth=0))
+
+
+@pytest.mark.slow
+def test_pnp_command_pipeline_matches_sequential_with_an_exported_detector(tmp_path: Path, capsys) -> None:
+    """``vloc-runtime pnp --pipeline`` writes the same poses.csv as the sequential run (onnxruntime, 1 thread)."""
+    import json
+
+    from test_pnp import _scene_command, _scripts
+    from vloc_runtime import cli
+
+    _scripts()
+    from bench_positioning import export_untrained
+
+    model = export_untrained("lightv8n", 320, tmp_path)
+    root, command = _scene_command(tmp_path, POSES)
+    outputs = {}
+    for name, extra in (("sequential", []), ("pipelined", ["--pipeline"])):
+        code = cli.main([*command, "--model", str(model), "--threads", "1", "--truth", str(root / "poses" / "test.txt"),
+                         "--out", str(tmp_path / name), *extra])  # fmt: skip
+        assert code == 0
+        report = json.loads(capsys.readouterr().out)
+        assert report["pipelined"] is (name == "pipelined") and set(report["stage_ms"]) == set(STAGES)
+        assert report["localisable_frames"] == 3  # every rendered frame shows its 6 markers whole
+        outputs[name] = (tmp_path / name / "poses.csv").read_text()
+    assert outputs["sequential"] == outputs["pipelined"]
