@@ -44,6 +44,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel, Marker
 from vloc_runtime.geometry import rotation_to_quaternion
 
@@ -176,7 +177,7 @@ class MarkerPositioner:
         consensus_hypotheses: int = 4,
     ):
         if keypoints not in KEYPOINT_MODES:
-            raise ValueError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
+            raise InputError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
         self.camera = camera
         self.markers = markers
         self.keypoints = keypoints
@@ -224,7 +225,7 @@ class MarkerPositioner:
         box_centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
         if self.keypoints == "label-corners":
             if observation.keypoints is None:
-                raise ValueError(
+                raise InputError(
                     "keypoints='label-corners' needs observations with keypoints (ground-truth labels)"
                 )
             keypoints = np.asarray(observation.keypoints, dtype=np.float64).reshape(5, 2)
@@ -645,8 +646,6 @@ def localisation_rates(estimates: Sequence[PoseEstimate], localisable: Sequence[
     ground-truth labels) marks the frames that show enough markers whole to be solved.
     """
     if localisable is not None and len(localisable) != len(estimates):
-        from vloc_runtime.errors import InputError
-
         raise InputError(f"{len(localisable)} localisable flags for {len(estimates)} frames")
 
     def counts(selected: list[PoseEstimate]) -> dict[str, int]:

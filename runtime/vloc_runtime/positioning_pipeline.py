@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from vloc_runtime.errors import InputError
 from vloc_runtime.marker_observations import MarkerObservation, observations_from_detections
 from vloc_runtime.positioning import FrameKeypoints, MarkerPositioner, PoseEstimate
 
@@ -130,8 +131,6 @@ def run_pipelined(
     geometry. Closing the iterator early stops the thread.
     """
     if queue_depth < 1:
-        from vloc_runtime.errors import InputError
-
         raise InputError(f"queue_depth {queue_depth}: expected at least 1")
     handoff: queue.Queue = queue.Queue(maxsize=queue_depth)
     stop = threading.Event()
