@@ -37,7 +37,7 @@ def _tiny_png() -> bytes:
 
 
 def make_run(root: Path, experiment: str, seed: int, stage_metrics: dict[str, float], *, task: str = "detect",
-             tags: list[str] | None = None, monitor: str = "val/map50_95", seedless: str = "abc", machine: bool = True,
+             tags: list[str] | None = None, monitor: str = "val/map50_95", seedless: str | None = "abc", machine: bool = True,
              overrides: list[str] | None = None, scores: list[tuple[int, float]] | None = None) -> Path:  # fmt: skip
     """A run folder as vloc-train leaves it (the files the report reads)."""
     run = root / f"{experiment}_{seed}"
@@ -53,6 +53,8 @@ def make_run(root: Path, experiment: str, seed: int, stage_metrics: dict[str, fl
         "config_hash": config_hash, "config_hash_without_seed": seedless, "git_sha": "0123456789abcdef0123", "epochs": 2,
         "duration_s": 12.5, "params": 1_000_000, "gflops": 1.5,
     }  # fmt: skip
+    if seedless is None:  # a run recorded before the seedless hash existed
+        del metrics["config_hash_without_seed"]
     if machine:
         metrics.update(cpu_s=20.25, machine={"host": "testhost", "torch_threads": 2, "omp_num_threads": "2", "cpu_count": 4})
     (run / "metrics.json").write_text(json.dumps(metrics))
@@ -134,6 +136,18 @@ def test_bench_json_fills_the_cost_columns_at_the_size_asked(tmp_path: Path) -> 
     assert code == 0, stderr
     row = next(line for line in _section((out / "report.md").read_text(), "Table 6").splitlines() if line.startswith("| YOLOv8n |"))
     assert "| 11.5 |" in row
+
+
+def test_a_row_pooling_runs_without_the_seedless_hash_carries_a_caution(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    make_run(runs, "lightv8n_cpu", 0, {"test/map50": 0.4}, tags=["seed002"], seedless=None)
+    make_run(runs, "lightv8n_cpu", 1, {"test/map50": 0.5}, tags=["seed002"])
+    make_run(runs, "yolov8n_cpu", 1, {"test/map50": 0.5}, tags=["seed002"])
+    make_run(runs, "yolov8n_cpu", 2, {"test/map50": 0.6}, tags=["seed002"])
+    code, _, stderr, out = _report(tmp_path, runs)
+    assert code == 0, stderr
+    caution = next(line for line in _section((out / "report.md").read_text(), "Table 6").splitlines() if line.startswith("**Caution:**"))
+    assert "Lightv8n" in caution and "YOLOv8n" not in caution
 
 
 def test_a_changed_resolved_config_is_flagged(tmp_path: Path) -> None:

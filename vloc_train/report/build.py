@@ -179,6 +179,11 @@ def _training_section(page: Page, spec_title: str, command: str, rows: list[tupl
     page.text(f"## {spec_title}\n\n{table_text}")
     entries = [(labels[name], runs_by_file[file]) for name, _ in rows if name in gathered for file in gathered[name].files]
     page.text("### Provenance of each row\n\n" + provenance_table(entries))
+    unchecked = [labels[name] for name, _ in rows if name in gathered and gathered[name].n > 1
+                 and any(run.get("config_hash_without_seed") is None for run in gathered[name].runs)]  # fmt: skip
+    if unchecked:
+        page.text("**Caution:** " + ", ".join(unchecked) + " pool runs recorded before `config_hash_without_seed` existed; "
+                  "their configs could not be compared, so such a row may mix settings (see the commands and epochs above).")  # fmt: skip
     left_out = [item for name, _ in rows if name in gathered for item in gathered[name].left_out]
     if left_out:
         page.text("Runs left out of the rows (another config than the row's newest run, or a seed run again):\n\n"
