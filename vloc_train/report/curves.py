@@ -81,10 +81,9 @@ def run_curves(directory: Path, label: str, monitor: str | None) -> RunCurves:
 
 
 def _first(scalars: dict[str, Series], keys: Sequence[str]) -> tuple[str, Series] | None:
-    for key in keys:
-        if key in scalars and len(scalars[key][0]):
-            return key, scalars[key]
-    return None
+    """The logged series among ``keys`` with the most points (a short run logs more epoch than step losses), earlier keys on ties."""
+    logged = [(key, scalars[key]) for key in keys if key in scalars and len(scalars[key][0])]
+    return max(logged, key=lambda item: len(item[1][0])) if logged else None
 
 
 def _png(figure) -> bytes:
