@@ -36,7 +36,7 @@ class TrainingTable:
     merge_suffix: str
     paper_tag: str  # a run named after no row counts by its tags only if they name this paper too
     command: str  # what produces the runs (README "Reproduce the paper tables")
-    plots: str  # "pairs": PR curves from the scores; "detection": the runs' PR plots; "" none
+    plots: str  # "pairs": PR curves from the scores; "detection" / "segmentation": the runs' own figures (RUN_FIGURES)
     render: Callable[[dict[str, dict], dict[str, dict], str], str]
 
 
@@ -116,6 +116,10 @@ SYSTEM_TABLES = [
 ]  # fmt: skip
 
 
+# Per-row figures the runs draw themselves (the newest run of each row): plots kind -> (plots/<stage>_FILE, what it shows).
+RUN_FIGURES = {"detection": ("pr_curve.png", "PR curves per class at IoU 0.5"), "segmentation": ("iou_per_class.png", "IoU per class")}
+
+
 def _fmt_seconds(value: float | None) -> str:
     return NOT_RECORDED if value is None else f"{value:.1f}"
 
@@ -172,8 +176,8 @@ def _bench(found: Found, bench: Path | None, imgsz: int | None) -> tuple[dict[st
     return tables.bench_rows(chosen, imgsz), chosen
 
 
-def _training_section(page: Page, spec_title: str, command: str, rows: list[tuple[str, str]], gathered: dict[str, tables.RowRuns],
-                      runs_by_file: dict[str, TrainingRun], table_text: str, plots: str, key: str) -> list[str]:  # fmt: skip
+def _training_section(page: Page, spec_title: str, rows: list[tuple[str, str]], gathered: dict[str, tables.RowRuns],
+                      runs_by_file: dict[str, TrainingRun], table_text: str, plots: str, key: str, stage: str) -> list[str]:  # fmt: skip
     """The table, its provenance, curves and PR plots; returns the files of the runs it used."""
     labels = dict(rows)
     page.text(f"## {spec_title}\n\n{table_text}")
@@ -196,20 +200,21 @@ def _training_section(page: Page, spec_title: str, command: str, rows: list[tupl
     else:
         page.text("No training curves: the runs logged no scalars (no csv/ or tensorboard/ folder).")
     if plots == "pairs":
-        scores = [(f"{label} seed {run.seed}", run.directory / "plots" / "test_scores.csv") for label, run in entries]
+        scores = [(f"{label} seed {run.seed}", run.directory / "plots" / f"{stage}_scores.csv") for label, run in entries]
         scores = [(label, path) for label, path in scores if path.is_file()]
-        pr = curves.pairs_pr_png(scores, "test pairs: precision against recall over the distance threshold") if scores else None
+        pr = curves.pairs_pr_png(scores, f"{stage} pairs: precision against recall over the distance threshold") if scores else None
         if pr:
-            page.figure(f"{key}_pr.png", pr, f"{spec_title}: PR curves of the test pairs, recomputed from each run's plots/test_scores.csv")
-    elif plots == "detection":
+            page.figure(f"{key}_pr.png", pr, f"{spec_title}: PR curves of the {stage} pairs, recomputed from each run's plots/{stage}_scores.csv")
+    elif plots in RUN_FIGURES:
+        file_name, what = RUN_FIGURES[plots]
         for name, label in rows:
             if name not in gathered:
                 continue
             newest_run = runs_by_file[gathered[name].summary()["_file"]]
-            pr_file = newest_run.directory / "plots" / "test_pr_curve.png"
-            if pr_file.is_file():
-                page.figure(f"{key}_{name}_pr.png", pr_file.read_bytes(),
-                            f"{label}: test PR curves per class at IoU 0.5 (run {newest_run.directory}, seed {newest_run.seed})")  # fmt: skip
+            figure = newest_run.directory / "plots" / f"{stage}_{file_name}"
+            if figure.is_file():
+                page.figure(f"{key}_{name}_{file_name}", figure.read_bytes(),
+                            f"{label}: {stage} {what} (run {newest_run.directory}, seed {newest_run.seed})")  # fmt: skip
     return [file for name in gathered for file in gathered[name].files]
 
 
@@ -270,7 +275,7 @@ def build_report(found: Found, inputs: Sequence[Path], stage: str = "test", benc
             continue
         summaries = {name: row.summary() for name, row in gathered.items()}
         text = spec.render(summaries, bench_table, stage)
-        used.update(_training_section(page, spec.title, spec.command, spec.rows, gathered, runs_by_file, text, spec.plots, spec.key))
+        used.update(_training_section(page, spec.title, spec.rows, gathered, runs_by_file, text, spec.plots, spec.key, stage))
         status.append(f"- {spec.title}: {len(gathered)} of {len(spec.rows)} rows, {sum(row.n for row in gathered.values())} run(s)")
     any_table2 = False
     for suffix in ("_cpu", ""):
@@ -283,7 +288,7 @@ def build_report(found: Found, inputs: Sequence[Path], stage: str = "test", benc
         summaries = {name: row.summary() for name, row in gathered.items()}
         title = f"{TABLE2_TITLE} ({'CPU-sized rows' if suffix else 'paper-scale rows'})"
         text = table2.render_table(summaries, Path.cwd() / "outputs", suffix)
-        used.update(_training_section(page, title, TABLE2_COMMAND, rows, gathered, runs_by_file, text, "", f"table2{suffix}"))
+        used.update(_training_section(page, title, rows, gathered, runs_by_file, text, "segmentation", f"table2{suffix}", stage))
         status.append(f"- {title}: {len(gathered)} of {len(rows)} rows, {sum(row.n for row in gathered.values())} run(s)")
     if not any_table2:
         _missing(page, TABLE2_TITLE, TABLE2_COMMAND, "No run of its rows (yolov5s_psp_cpu, yolov5s_deeplabv3p_cpu, ...).")
