@@ -1,6 +1,9 @@
 """The Siamese loop-closure task (seed 000) as a Lightning module.
 
-Training minimises the contrastive loss over pair distances. Validation chooses the
+Training minimises the paper's contrastive loss over pair distances, or (``loss``) a
+metric-learning loss with in-batch mining (batch-hard triplet, multi-similarity:
+:mod:`vloc_train.losses.metric_learning`) over pairs batches or place batches (P places x K
+views from :class:`vloc_train.data.places_datamodule.PlaceDataModule`). Validation chooses the
 distance threshold (best accuracy by default) and reports every pair metric at it; the
 threshold is kept in a buffer, so it travels in the checkpoint, is reused unchanged on the
 test set, and is written into the ONNX metadata for the runtime.
@@ -21,6 +24,7 @@ from torch import nn
 
 from vloc_train.lit.base import VlocModule
 from vloc_train.losses.contrastive import contrastive_loss
+from vloc_train.losses.metric_learning import PlaceLoss, labels_from_pairs, loss_spec
 from vloc_train.metrics.pairs import THRESHOLD_CRITERIA, evaluate_pairs, pr_curve, roc_curve
 from vloc_train.models.siamese import SiameseNetwork, fused_branch
 
@@ -30,14 +34,23 @@ STAGES = ("val", "test")
 
 
 class SiameseModule(VlocModule):
-    """Siamese network + contrastive loss + pair metrics.
+    """Siamese network + contrastive (or metric-learning) loss + pair metrics.
 
     Args:
-        backbone: yolov5 | resnet18 | resnet50 | alexnet | googlenet (all from scratch).
+        backbone: the feature extractor's spec, ``{_target_: <constructor>}`` (the model configs), or a
+            built-in name: yolov5 | resnet18 | resnet50 | alexnet | googlenet (all from scratch).
         embedding_dim: length of the sigmoid embedding (the paper: 1000).
         distance: euclidean (the paper) | l2_euclidean | cosine.
         margin: contrastive-loss margin m (distance beyond which different places cost nothing).
+        loss: "contrastive" (the paper's; the Table I rows keep it), "batch_hard_triplet" or
+            "multi_similarity", or a mapping ``{name: ..., <options>}`` (configs/loss/*.yaml;
+            options: triplet ``margin``, ``soft``; multi-similarity ``alpha``, ``beta``, ``base``,
+            ``epsilon``; contrastive ``margin``, default the ``margin`` above). A pairs batch
+            with the contrastive loss is scored pair by pair, as in the paper; every other
+            combination embeds the whole batch and mines inside it.
         lr, momentum, weight_decay: SGD (the paper: lr 0.1).
+        optimizer: "sgd" (the paper's; momentum/nesterov apply) or "adamw" (lr, weight_decay;
+            the metric-learning recipes, which learn far faster with it in a CPU budget).
         scheduler: "cosine" (per epoch, to lr * min_lr_ratio) or "none".
         input_size: [height, width]; must match the datamodule's image_size.
         input_norm: "per_image" (each image standardised by its own channel mean/std: removes
@@ -76,11 +89,19 @@ class SiameseModule(VlocModule):
         yolo_scale: str = "s",
         bn_momentum: float | None = None,
         input_norm: str = "per_image",
+        loss: str | dict | None = "contrastive",
+        optimizer: str = "sgd",
     ):
         super().__init__()
         self.save_hyperparameters()
+        loss_name, loss_options = loss_spec(loss)
+        if loss_name == "contrastive":
+            loss_options.setdefault("margin", margin)
+        self.place_loss = PlaceLoss(loss_name, distance, **loss_options)
         if threshold_criterion not in THRESHOLD_CRITERIA:
             raise ValueError(f"threshold_criterion must be one of {', '.join(THRESHOLD_CRITERIA)}, got {threshold_criterion!r}")
+        if optimizer not in ("sgd", "adamw"):
+            raise ValueError(f"optimizer must be 'sgd' or 'adamw', got {optimizer!r}")
         if scheduler not in ("cosine", "none"):
             raise ValueError(f"scheduler must be 'cosine' or 'none', got {scheduler!r}")
         size = [input_size, input_size] if isinstance(input_size, int) else list(input_size)
@@ -107,15 +128,27 @@ class SiameseModule(VlocModule):
     def forward(self, images_a: torch.Tensor, images_b: torch.Tensor) -> torch.Tensor:
         return self.network(images_a, images_b)[2]
 
+    def _pairs_loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+        """(loss, pair distances) of a pairs batch: the paper's per-pair contrastive loss, or the
+        configured metric loss over all images of the batch (pair labels -> place labels)."""
+        embedding_a, embedding_b, distance = self.network(batch["image_a"], batch["image_b"])
+        if self.place_loss.name == "contrastive":
+            return contrastive_loss(distance, batch["label"], self.place_loss.options["margin"]), distance
+        labels = labels_from_pairs(batch["label"])
+        return self.place_loss(torch.cat([embedding_a, embedding_b]), labels), distance
+
     def training_step(self, batch: dict[str, torch.Tensor], batch_index: int) -> torch.Tensor:
-        distance = self(batch["image_a"], batch["image_b"])
-        loss = contrastive_loss(distance, batch["label"], self.hparams.margin)
-        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=distance.shape[0])
+        if "images" in batch:  # a place batch: P places x K views
+            loss = self.place_loss(self.network.embed(batch["images"]), batch["places"])
+            size = batch["images"].shape[0]
+        else:
+            loss, distance = self._pairs_loss(batch)
+            size = distance.shape[0]
+        self.log("train/loss", loss, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
         return loss
 
     def _eval_step(self, stage: str, batch: dict[str, torch.Tensor]) -> None:
-        distance = self(batch["image_a"], batch["image_b"])
-        loss = contrastive_loss(distance, batch["label"], self.hparams.margin)
+        loss, distance = self._pairs_loss(batch)
         self.log(f"{stage}/loss", loss, on_epoch=True, batch_size=distance.shape[0], sync_dist=True)
         self._outputs[stage].append((distance.detach().double(), batch["label"].detach(), batch["index"].detach()))
 
@@ -180,9 +213,12 @@ class SiameseModule(VlocModule):
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
-        optimizer = torch.optim.SGD(
-            self.parameters(), lr=self.hparams.lr, momentum=self.hparams.momentum, weight_decay=self.hparams.weight_decay, nesterov=self.hparams.nesterov
-        )
+        if self.hparams.optimizer == "adamw":
+            optimizer = torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+        else:
+            optimizer = torch.optim.SGD(
+                self.parameters(), lr=self.hparams.lr, momentum=self.hparams.momentum, weight_decay=self.hparams.weight_decay, nesterov=self.hparams.nesterov
+            )
         if self.hparams.scheduler == "none":
             return optimizer
         epochs = max(int(self.trainer.max_epochs or 1), 1) if self.trainer is not None else 1
@@ -228,7 +264,7 @@ class SiameseModule(VlocModule):
             "distance_threshold": repr(threshold) if math.isfinite(threshold) else "NaN",
             "input_size": json.dumps(list(self.input_size)),
             "normalisation": json.dumps({"scale": 1.0 / 255.0, "mode": self.hparams.input_norm, "mean": self.mean, "std": self.std, "applied": "inside the network"}),
-            "backbone": self.hparams.backbone,
+            "backbone": self.network.branch.backbone_name,  # the built-in name, or the constructor's _target_
             "threshold_criterion": self.hparams.threshold_criterion,
         }
 
