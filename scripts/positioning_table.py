@@ -86,9 +86,12 @@ def run_rows(
     detectors: dict[str, Path],
     limit: int | None = None,
     box_jitter: tuple[float, ...] = (),
+    low_score: float | None = None,
 ) -> dict:
     """Every row over the same frames. ``box_jitter``: extra rows with ground-truth boxes whose
-    edges are moved by Gaussian noise of that fraction of the box size (a detector's imprecision)."""
+    edges are moved by Gaussian noise of that fraction of the box size (a detector's imprecision).
+    ``low_score``: an extra refined row per detector with its boxes down to that score, those
+    under the model's threshold counted only where their printed bits are read."""
     camera = read_camera_yaml(data / "camera.yaml")
     markers = read_markers_csv(data / "markers.csv")
     images = sorted((data / "images" / split).glob("*.png"))[:limit]
@@ -123,13 +126,23 @@ def run_rows(
             rows[name] = []
             sources[name] = {"source": f"ground-truth boxes, edges moved by N(0, {sigma:g} x size)"}
     pipelines = {}
+    thresholds: dict[str, float] = {}
     if detectors:
         from vloc_runtime.detection import Detector
         from vloc_runtime.model import load_onnx
 
         for name, path in detectors.items():
             model = load_onnx(path, "detect")
-            pipelines[name] = Detector(model)
+            # One network run per frame at the lowest threshold any row needs; the rows at the model's
+            # threshold take the boxes above it (NMS keeps the same ones: a weaker box never suppresses).
+            pipelines[name] = Detector(model, conf_threshold=low_score)
+            thresholds[name] = Detector(model).conf_threshold
+            if low_score is not None:
+                faint = f"refined, boxes down to {low_score:g} if bits read"
+                positioners[faint] = MarkerPositioner(camera, markers, "refined", patterns=patterns,
+                                                      verified_below_score=thresholds[name])  # fmt: skip
+                if faint not in detector_modes:
+                    detector_modes.append(faint)
             for mode in detector_modes:
                 rows[f"{name} / {mode}"] = []
                 sources[f"{name} / {mode}"] = {
@@ -159,8 +172,10 @@ def run_rows(
                 )
         for name, detector in pipelines.items():
             found = detector(image)
-            observations = observations_from_detections(found.boxes_xyxy, found.scores, found.class_ids)
+            every = observations_from_detections(found.boxes_xyxy, found.scores, found.class_ids)
+            confident = [o for o in every if o.score > thresholds[name]]
             for mode in detector_modes:
+                observations = every if mode.startswith("refined, boxes down to") else confident
                 rows[f"{name} / {mode}"].append(positioners[mode].estimate(observations, image))
     results = {}
     for name, estimates in rows.items():
@@ -245,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
         help="extra rows: ground-truth boxes with edge noise of these fractions of the size (default 0.05 0.1)",
     )
     parser.add_argument("--limit", type=int, help="only the first N images (quick checks)")
+    parser.add_argument("--low-score", type=float, metavar="S",
+                        help="extra refined row per detector: boxes down to score S, those under the model's threshold "
+                        "counted only where their printed bits are read (vloc-runtime pnp --low-score)")  # fmt: skip
     parser.add_argument(
         "--generate", action="store_true", help="generate the markers dataset first if --data is missing"
     )
@@ -267,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
         if not separator:
             parser.error(f"--detector {item!r}: expected NAME=FILE.onnx")
         detectors[name] = Path(path)
-    result = run_rows(args.data, args.split, detectors, args.limit, tuple(args.box_jitter))
+    result = run_rows(args.data, args.split, detectors, args.limit, tuple(args.box_jitter), args.low_score)
     estimates, truth = result.pop("_estimates"), result.pop("_truth")
     args.out.mkdir(parents=True, exist_ok=True)
     trajectories = {}

@@ -571,3 +571,36 @@ def test_the_printed_bits_correct_a_misclassified_marker() -> None:
     assert np.linalg.norm(estimate.position - pose[:3, 3]) < 0.03 and "1->0" in estimate.message
     trusting = MarkerPositioner(camera, {0: marker, 1: other}, "refined", patterns=patterns, identify_markers=False)
     assert trusting.estimate(wrong_class, grey).status == STATUS_AMBIGUOUS  # marker 1's bits do not match
+
+
+def test_low_score_detections_count_only_with_legible_bits() -> None:
+    """verified_below_score: a faint detection of a readable marker is kept; a faint box on bare ground is not."""
+    bits = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
+    grey, camera, marker, pose, box, _ = render_single_marker(bits)
+    image = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    positioner = MarkerPositioner(camera, {0: marker}, "refined", patterns={0: bits}, verified_below_score=0.25)
+    faint = positioner.estimate([MarkerObservation(0, box, 0.08)], image)
+    assert faint.status == STATUS_OK and np.linalg.norm(faint.position - pose[:3, 3]) < 0.03
+    bare = np.array([5.0, 5.0, 60.0, 60.0])  # a corner of the image: ground only
+    assert positioner.estimate([MarkerObservation(0, bare, 0.08)], image).status == STATUS_NO_MARKERS
+    # A faint second box over the same marker under another class is the same marker again: not refined twice.
+    doubled = positioner._without_weak_duplicates([MarkerObservation(0, box, 0.9), MarkerObservation(3, box + 1, 0.1)])
+    assert [o.marker_id for o in doubled] == [0]
+    with pytest.raises(ValueError, match="verified_below_score needs"):
+        MarkerPositioner(camera, {0: marker}, "box-centre", patterns={0: bits}, verified_below_score=0.25)
+
+
+def test_min_markers_refuses_a_pose_from_one_square() -> None:
+    bits = np.array([[1, 0, 0, 1], [0, 1, 1, 1], [0, 0, 1, 0], [1, 0, 0, 0]], np.uint8)
+    grey, camera, marker, pose, box, _ = render_single_marker(bits)
+    image = cv2.cvtColor(grey, cv2.COLOR_GRAY2BGR)
+    one = MarkerPositioner(camera, {0: marker}, "refined", patterns={0: bits})
+    assert one.estimate([MarkerObservation(0, box)], image).status == STATUS_OK
+    two = MarkerPositioner(camera, {0: marker}, "refined", patterns={0: bits}, min_markers=2)
+    refused = two.estimate([MarkerObservation(0, box)], image)
+    assert refused.status == STATUS_TOO_FEW_POINTS and "min_markers" in refused.message
+    # With two markers that agree, min_markers=2 is met (label corners: exact).
+    estimate = MarkerPositioner(CAMERA, MARKERS, "label-corners", min_markers=2).estimate(
+        project_observations(POSES[1], ids=[0, 2])
+    )
+    assert estimate.status == STATUS_OK and estimate.markers_used == [0, 2]

@@ -175,6 +175,8 @@ class MarkerPositioner:
         patterns: dict[int, np.ndarray] | None = None,
         identify_markers: bool = True,
         consensus_hypotheses: int = 4,
+        verified_below_score: float | None = None,
+        min_markers: int = 1,
     ):
         if keypoints not in KEYPOINT_MODES:
             raise InputError(f"keypoints {keypoints!r}: expected one of {', '.join(KEYPOINT_MODES)}")
@@ -194,10 +196,38 @@ class MarkerPositioner:
         self.identify_markers = identify_markers
         # How many single-marker poses (largest markers first) the consensus tries besides the pose of all.
         self.consensus_hypotheses = consensus_hypotheses
+        # Detections scoring below this count only when their printed bits name a marker (refined
+        # keypoints with patterns): a detector run at a low threshold then finds faint markers
+        # without letting its false boxes in. None: every detection counts.
+        if verified_below_score is not None and not (self.patterns and identify_markers and keypoints == "refined"):
+            raise InputError("verified_below_score needs refined keypoints, marker patterns and ids read from them")
+        self.verified_below_score = verified_below_score
+        # A pose from markers with corners needs this many of them agreeing: one square gives a pose
+        # (its bits fix the corner order) but a weak one, centimetres to metres off when it is small
+        # or seen nearly head-on (the two IPPE solutions are then alike).
+        if min_markers < 1:
+            raise InputError(f"min_markers {min_markers}: expected at least 1")
+        self.min_markers = min_markers
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
     # ---- keypoints -------------------------------------------------------------------
+
+    def _without_weak_duplicates(self, observations: Sequence[MarkerObservation]) -> list[MarkerObservation]:
+        """Below ``verified_below_score``: drop boxes over a stronger box (IoU > 0.5, any class), the same marker again."""
+        if self.verified_below_score is None or len(observations) < 2:
+            return list(observations)
+        from vloc_runtime.detection import box_iou
+
+        order = sorted(range(len(observations)), key=lambda i: -observations[i].score)
+        boxes = np.array([o.box_xyxy for o in observations], dtype=np.float64).reshape(-1, 4)
+        overlaps = box_iou(boxes, boxes)
+        kept: list[int] = []
+        for index in order:
+            if observations[index].score < self.verified_below_score and kept and overlaps[index, kept].max() > 0.5:
+                continue
+            kept.append(index)
+        return [observations[i] for i in sorted(kept)]
 
     def _identify(
         self, observation: MarkerObservation, grey: np.ndarray
@@ -388,7 +418,16 @@ class MarkerPositioner:
         # Each observation with its refined square and shift when the ids are read from the bits
         # (the square is then found once per detection), else with None.
         if grey is not None and self.patterns and self.identify_markers:
+            observations = self._without_weak_duplicates(observations)
             candidates = [self._identify(observation, grey) for observation in observations]
+            if self.verified_below_score is not None:
+                candidates = [
+                    (observation, square)
+                    for observation, square in candidates
+                    if observation.score >= self.verified_below_score or square[1] is not None
+                ]
+            if not candidates:
+                return FrameKeypoints([], [], "no detection above the score threshold or with legible bits", STATUS_NO_MARKERS)
         else:
             candidates = [(observation, None) for observation in observations]
         unknown = sorted({o.marker_id for o, _ in candidates if o.marker_id not in self.markers})
@@ -426,6 +465,13 @@ class MarkerPositioner:
                     STATUS_AMBIGUOUS, "one marker without orientation: its 4 rotations fit equally well"
                 )
             return degenerate(STATUS_PNP_FAILED, "no corner labelling gave a valid pose")
+        squares = [p for p in points if p.corners is not None]
+        if squares and (len(squares) >= 2 or squares[0].corners_ordered) and len(squares) < len(points):
+            # Markers whose square was found fix the pose to a fraction of a pixel; a box centre
+            # (a detector's box, biased under oblique views) would only pull it: leave those out.
+            kept = [k for k, p in enumerate(points) if p.corners is not None]
+            points, shifts = [points[k] for k in kept], [shifts[k] for k in kept]
+            used = [p.marker.id for p in points]
         world, image = self._correspondences(points, shifts)
         if len(world) < self.min_points:
             return degenerate(STATUS_TOO_FEW_POINTS, f"{len(world)} usable point(s), need {self.min_points}")
@@ -436,8 +482,14 @@ class MarkerPositioner:
         if any(p.corners is not None for p in points):
             # Markers with corners: each one alone fixes a pose, so markers are checked against
             # each other (consensus) instead of points by RANSAC and markers by leave-one-out.
+            if len(points) < self.min_markers:
+                return degenerate(
+                    STATUS_TOO_FEW_POINTS, f"{len(points)} marker(s), need {self.min_markers} (min_markers)"
+                )
             found = self._marker_consensus(points, world, image, owners)
             if found is None:
+                if self.min_markers > 1:
+                    return degenerate(STATUS_INCONSISTENT, f"no {self.min_markers} markers agree on a pose")
                 return degenerate(STATUS_PNP_FAILED, "no pose from any marker or from all of them")
             inlier_mask, solved = found
             used = [i for i in used if inlier_mask[owners == i].any()]
@@ -502,7 +554,7 @@ class MarkerPositioner:
         planar = are_coplanar(world)  # every subset of coplanar points is coplanar too: decided once
         with_corners = [k for k, p in enumerate(points) if p.corners is not None]
         by_size = sorted(with_corners, key=lambda k: -abs(signed_area(points[k].corners)))
-        best: tuple[int, float, np.ndarray, tuple] | None = None
+        best: tuple[int, float, np.ndarray, tuple, int] | None = None
         tried = 0
         for hypothesis in [None, *by_size]:
             if hypothesis is None:
@@ -531,10 +583,17 @@ class MarkerPositioner:
                 mask, solved = inliers, self._solve(world[inliers], image[inliers], refine=False, planar=planar)
             if solved is None or mask is None:
                 continue
-            count = int(blocks[mask].any(axis=0).sum())
+            members = blocks[mask].any(axis=0)
+            count = int(members.sum())
+            if count < self.min_markers:
+                continue
+            if count == 1 and not points[int(np.argmax(members))].corners_ordered:
+                continue  # one square whose first corner is unknown: 4 poses fit it equally well
+            # More markers first; then more markers whose corner order was read (bits, labels), not guessed.
+            ordered = sum(points[k].corners_ordered for k in np.nonzero(members)[0])
             rms = self._reprojection_rms(world[mask], image[mask], solved[0], solved[1])
-            if best is None or (count, -rms) > (best[0], -best[1]):
-                best = (count, rms, mask, solved)
+            if best is None or (count, ordered, -rms) > (best[0], best[4], -best[1]):
+                best = (count, rms, mask, solved, ordered)
             if best[0] == len(points):
                 break  # every marker agrees: nothing left to find
         if best is None:

@@ -165,6 +165,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--score-threshold", type=float, help="detector confidence threshold (default: the model's metadata)"
     )
     parser.add_argument(
+        "--low-score",
+        type=float,
+        metavar="S",
+        help="run the detector down to score S; detections below the usual threshold (the model's or --score-threshold) "
+        "count only where the marker's printed bits are read (refined keypoints with patterns): faint markers, no false boxes",
+    )
+    parser.add_argument(
+        "--min-markers",
+        type=int,
+        default=1,
+        help="markers with found squares that must agree on a pose (default 1: one marker whose bits are read gives a "
+        "pose; 2 drops those weak single-marker poses)",
+    )
+    parser.add_argument(
         "--ransac-threshold", type=float, default=6.0, help="RANSAC reprojection threshold in px (default 6)"
     )
     parser.add_argument(
@@ -286,6 +300,8 @@ def run(args: argparse.Namespace) -> dict:
         raise CommandError(f"{args.oracle_labels}: not a directory of YOLO label files")
     if args.pipeline and args.oracle_labels is not None:
         raise CommandError("--pipeline overlaps the detector with the geometry; it needs --model, not --oracle-labels")
+    if args.min_markers < 1:
+        raise CommandError(f"--min-markers {args.min_markers}: expected at least 1")
     if args.threads is not None and args.threads < 1:
         raise CommandError(f"--threads {args.threads}: expected at least 1")
     labels_dir = args.labels or default_labels_path(args.images)
@@ -314,21 +330,29 @@ def run(args: argparse.Namespace) -> dict:
         raise CommandError(
             f"{patterns_path}: patterns for marker id(s) {unknown_patterns} that {args.markers} does not list"
         )
+    detector = None
+    if args.oracle_labels is None:
+        detector = make_detector(args.model, args.score_threshold, args.threads)
+    verified_below = None
+    if args.low_score is not None:
+        if detector is None or patterns is None or args.keypoints != "refined" or args.trust_detector_ids:
+            raise CommandError("--low-score needs --model, refined keypoints and marker patterns whose bits name the markers")
+        if not 0 < args.low_score < detector.conf_threshold:
+            raise CommandError(f"--low-score {args.low_score}: expected between 0 and the threshold {detector.conf_threshold}")
+        verified_below, detector.conf_threshold = detector.conf_threshold, args.low_score
     positioner = MarkerPositioner(
         camera,
         markers,
         args.keypoints,
+        verified_below_score=verified_below,
+        min_markers=args.min_markers,
         ransac_min_markers=args.ransac_min_markers,
         ransac_threshold_px=args.ransac_threshold,
         max_reprojection_px=args.max_reprojection,
         patterns=patterns,
         identify_markers=not args.trust_detector_ids,
     )
-    pipeline = (
-        PositioningPipeline(make_detector(args.model, args.score_threshold, args.threads), positioner)
-        if args.oracle_labels is None
-        else None
-    )
+    pipeline = PositioningPipeline(detector, positioner) if detector is not None else None
 
     def read(path: Path) -> np.ndarray:
         image = cv2.imread(str(path), cv2.IMREAD_COLOR)
