@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from vloc_train.models.blocks import Conv, GhostConv, count_parameters, fuse_model
-from vloc_train.models.yolov8 import YOLOv8, build_yolov8, dfl_expectation
+from vloc_train.models.yolov8 import DecodedDetector, YOLOv8, build_yolov8, dfl_expectation, make_anchors
 
 
 def test_yolov8n_total_params_match_reference():
@@ -105,3 +105,61 @@ def test_bad_arguments_are_refused_with_choices():
         YOLOv8(80, structure="tiny")
     with pytest.raises(ValueError, match="scale"):
         YOLOv8(80, scale="x")
+
+
+def _reference_decode(raw: list[torch.Tensor], strides: tuple[int, ...], num_classes: int, reg_max: int = 16) -> torch.Tensor:
+    """The decoding written from its definition (softmax expectation over the bins, ltrb -> cx cy w h)."""
+    batch = raw[0].shape[0]
+    flat = torch.cat([x.reshape(batch, 4 * reg_max + num_classes, -1) for x in raw], 2).transpose(1, 2)
+    distances = dfl_expectation(flat[..., : 4 * reg_max], reg_max)  # (N, A, 4)
+    points, point_strides = make_anchors([tuple(x.shape[2:]) for x in raw], list(strides), flat.device, flat.dtype)
+    x1y1 = (points - distances[..., :2]) * point_strides
+    x2y2 = (points + distances[..., 2:]) * point_strides
+    boxes = torch.cat(((x1y1 + x2y2) / 2, x2y2 - x1y1), -1)
+    return torch.cat((boxes, flat[..., 4 * reg_max :].sigmoid()), -1).transpose(1, 2)
+
+
+@pytest.mark.parametrize("head, structure", [("detect", "full"), ("gdetect", "trim")])
+def test_predict_and_decode_equal_the_reference_decoding(head, structure):
+    torch.manual_seed(0)
+    model = build_yolov8(13, head=head, structure=structure).eval()
+    image = torch.rand(2, 3, 96, 128)
+    with torch.no_grad():
+        raw = model(image)
+        reference = _reference_decode(raw, model.strides, 13)
+        predicted = model.predict(image)
+        decoded = model.head.decode(raw)
+    assert predicted.shape == (2, 4 + 13, sum(x.shape[2] * x.shape[3] for x in raw))
+    torch.testing.assert_close(predicted, reference, atol=1e-4, rtol=1e-5)
+    torch.testing.assert_close(decoded, reference, atol=1e-4, rtol=1e-5)
+
+
+def test_dfl_is_stable_for_large_logits():
+    logits = torch.full((1, 64, 3), 1e4)
+    logits[:, 5] = 2e4  # bin 5 of the left distance dominates
+    distances = build_yolov8(1).head.dfl(logits)
+    assert torch.isfinite(distances).all()
+    torch.testing.assert_close(distances[0, :, 0], torch.tensor([5.0, 7.5, 7.5, 7.5]))
+
+
+def test_export_graph_has_no_softmax_and_constant_anchors(tmp_path):
+    """The deployment graph's decoding: no Softmax (slow over a non-last axis in onnxruntime) and no
+    shape arithmetic for the anchors (they are constants of the fixed input size)."""
+    import io
+    import warnings
+
+    import onnx
+
+    model = DecodedDetector(fuse_model(build_yolov8(13, head="gdetect", structure="trim"))).eval()
+    buffer = io.BytesIO()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(model, (torch.rand(1, 3, 64, 64),), buffer, opset_version=17, dynamo=False,
+                          input_names=["images"], dynamic_axes={"images": {0: "batch"}})  # fmt: skip
+    graph = onnx.load_from_string(buffer.getvalue()).graph
+    ops = {node.op_type for node in graph.node}
+    assert "Conv" in ops and "Exp" in ops
+    assert not ops & {"Softmax", "Range", "ConstantOfShape"}
+    constants = {init.name for init in graph.initializer} | {o for n in graph.node if n.op_type == "Constant" for o in n.output}
+    anchor_grid = [node for node in graph.node if node.op_type == "Expand"]  # torch.meshgrid of the anchors
+    assert anchor_grid and all(set(node.input) <= constants for node in anchor_grid)

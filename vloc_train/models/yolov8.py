@@ -101,10 +101,20 @@ class DFL(nn.Module):
             self.conv.weight.copy_(torch.arange(reg_max, dtype=torch.float32).view(1, reg_max, 1, 1))
 
     def forward(self, box_logits: torch.Tensor) -> torch.Tensor:
-        """(N, 4 * reg_max, A) logits -> (N, 4, A) expected distances in bins."""
+        """(N, 4 * reg_max, A) logits -> (N, 4, A) expected distances in bins.
+
+        The softmax over the bins and its expectation are written out (max, exp, two sums)
+        rather than as ``softmax`` + the 1x1 convolution: the same function, but onnxruntime
+        runs a Softmax over a non-last axis as transpose + softmax + transpose and lays the
+        16-channel convolution out in NCHWc with two reorders, which cost 25 ms for the
+        2000 anchors of a 320 input on 2 threads where these elementwise ops take 0.3 ms
+        (scripts/bench_lightv8n.py; docs/detection.md).
+        """
         batch, _, anchors = box_logits.shape
-        probabilities = box_logits.view(batch, 4, self.reg_max, anchors).transpose(1, 2).softmax(1)
-        return self.conv(probabilities).view(batch, 4, anchors)
+        logits = box_logits.view(batch, 4, self.reg_max, anchors)
+        weights = (logits - logits.amax(2, keepdim=True)).exp()
+        bins = self.conv.weight.view(1, 1, self.reg_max, 1).to(weights.dtype)
+        return (weights * bins).sum(2) / weights.sum(2)
 
 
 class DetectHead(nn.Module):
@@ -146,16 +156,40 @@ class DetectHead(nn.Module):
     def decode(self, raw: list[torch.Tensor]) -> torch.Tensor:
         """Raw maps -> (N, 4 + nc, A): cx, cy, w, h in input pixels, then sigmoid class scores."""
         batch = raw[0].shape[0]
-        anchor_points, anchor_strides = make_anchors(
-            [tuple(x.shape[2:]) for x in raw], list(self.strides), raw[0].device, raw[0].dtype
-        )
         flat = torch.cat([x.reshape(batch, self.outputs_per_anchor, -1) for x in raw], 2)
         box_logits, class_logits = flat.split((4 * self.reg_max, self.num_classes), 1)
-        distances = self.dfl(box_logits).transpose(1, 2)  # (N, A, 4)
-        boxes = distances_to_boxes(distances, anchor_points) * anchor_strides
-        xy = (boxes[..., :2] + boxes[..., 2:]) / 2
-        wh = boxes[..., 2:] - boxes[..., :2]
-        return torch.cat((torch.cat((xy, wh), -1).transpose(1, 2), class_logits.sigmoid()), 1)
+        return self._decode_flat(box_logits, class_logits, [tuple(x.shape[2:]) for x in raw])
+
+    def predict(self, features: list[torch.Tensor]) -> torch.Tensor:
+        """Features -> decoded (N, 4 + nc, A), equal to ``decode(forward(features))``.
+
+        The deployment path (``YOLOv8.predict``, so the ONNX export): box and class maps are
+        flattened separately instead of concatenated per level and split again, which in
+        onnxruntime is a concat of a 64- and a 13-channel map (out of its blocked layout)
+        per level, a concat over levels and a split.
+        """
+        batch = features[0].shape[0]
+        box_maps = [box(x) for x, box in zip(features, self.box_branches)]
+        class_maps = [cls(x) for x, cls in zip(features, self.class_branches)]
+        box_logits = torch.cat([x.reshape(batch, 4 * self.reg_max, -1) for x in box_maps], 2)
+        class_logits = torch.cat([x.reshape(batch, self.num_classes, -1) for x in class_maps], 2)
+        return self._decode_flat(box_logits, class_logits, [tuple(x.shape[2:]) for x in box_maps])
+
+    def _decode_flat(
+        self, box_logits: torch.Tensor, class_logits: torch.Tensor, feature_sizes: list[tuple[int, int]]
+    ) -> torch.Tensor:
+        """(N, 4 * reg_max, A) and (N, nc, A) logits -> (N, 4 + nc, A) decoded predictions."""
+        # int(): the anchors depend only on the spatial sizes, fixed in an exported graph, so a
+        # trace records them as constants instead of shape arithmetic (Shape/Range/Expand ops).
+        sizes = [(int(height), int(width)) for height, width in feature_sizes]
+        anchor_points, anchor_strides = make_anchors(sizes, list(self.strides), box_logits.device, box_logits.dtype)
+        points, strides = anchor_points.transpose(0, 1), anchor_strides.transpose(0, 1)  # (2, A), (1, A)
+        distances = self.dfl(box_logits)  # (N, 4, A): left, top, right, bottom in grid units
+        top_left = (points - distances[:, :2]) * strides
+        bottom_right = (points + distances[:, 2:]) * strides
+        xy = (top_left + bottom_right) / 2
+        wh = bottom_right - top_left
+        return torch.cat((xy, wh, class_logits.sigmoid()), 1)
 
 
 class YOLOv8(nn.Module):
@@ -261,7 +295,8 @@ class YOLOv8(nn.Module):
         return self.head(self.head_inputs(self.forward_features(x)))
 
     def predict(self, x: torch.Tensor) -> torch.Tensor:
-        return self.head.decode(self.forward(x))
+        """Decoded (N, 4 + nc, A) predictions, equal to ``head.decode(forward(x))`` (see ``DetectHead.predict``)."""
+        return self.head.predict(self.head_inputs(self.forward_features(x)))
 
 
 class DecodedDetector(nn.Module):
