@@ -9,7 +9,8 @@ as in the table) for each query against a fixed set of key frames, in two cases:
   built from the dataset's frames by jittering one frame's boxes.
 
 Writes JSON (``--out``): per case and option, the median and 95th percentile microseconds per query,
-wall clock and CPU (process) time, and the load average (the machine is shared).
+wall clock and CPU (process) time, the CPU median of ``best_match_exhaustive`` (the key-frame-by-key-frame
+reference) in the same run, and the load average (the machine is shared).
 
     python scripts/bench_object_loop.py --dataset datasets/objects_small --out outputs/bench/object_loop.json
 """
@@ -35,13 +36,13 @@ from vloc_runtime.semantic_library import read_library
 OPTIONS = {"paper": (0, False), "tolerance 1": (1, False), "align": (0, True), "tolerance 1 + align": (1, True)}
 
 
-def _time_queries(detector: ObjectLoopDetector, queries: list[FrameObjects], repeats: int) -> tuple[list[float], list[float]]:
+def _time_queries(match, queries: list[FrameObjects], repeats: int) -> tuple[list[float], list[float]]:
     """Wall and CPU (process) microseconds per query; on a shared machine the CPU time is the steadier figure."""
     wall, cpu = [], []
     for _ in range(repeats):
         for query in queries:
             start, start_cpu = time.perf_counter(), time.process_time()
-            detector.best_match(query)
+            match(query)
             wall.append((time.perf_counter() - start) * 1e6)
             cpu.append((time.process_time() - start_cpu) * 1e6)
     return wall, cpu
@@ -74,18 +75,22 @@ def main(argv: list[str] | None = None) -> int:
     for case, (keys, qs) in {"dataset": (keyframes, queries), "worst": (worst_keys, worst_queries)}.items():
         for option, (tolerance, align) in OPTIONS.items():
             detector = ObjectLoopDetector(library, 0.8, tolerance, align, [(i, k) for i, k in enumerate(keys)])
-            _time_queries(detector, qs[:5], 1)  # warm-up (imports, caches)
-            wall, cpu = (sorted(samples) for samples in _time_queries(detector, qs, args.repeats))
+            _time_queries(detector.best_match, qs[:5], 1)  # warm-up (imports, caches)
+            wall, cpu = (sorted(samples) for samples in _time_queries(detector.best_match, qs, args.repeats))
+            # The key-frame-by-key-frame reference, in the same conditions (one repeat: it is the slow one).
+            reference = sorted(_time_queries(detector.best_match_exhaustive, qs, 1)[1])
             results[f"{case}/{option}"] = {
                 "median_us": round(statistics.median(wall), 1),
                 "p95_us": round(wall[int(0.95 * (len(wall) - 1))], 1),
                 "cpu_median_us": round(statistics.median(cpu), 1),
                 "cpu_p95_us": round(cpu[int(0.95 * (len(cpu) - 1))], 1),
+                "exhaustive_cpu_median_us": round(statistics.median(reference), 1),
                 "keyframes": len(keys), "queries": len(qs), "objects_per_worst_frame": len(busiest),
             }
             row = results[f"{case}/{option}"]
             print(f"{case:8s} {option:20s} wall median {row['median_us']:8.1f} us  p95 {row['p95_us']:8.1f} us  "
-                  f"cpu median {row['cpu_median_us']:8.1f} us  p95 {row['cpu_p95_us']:8.1f} us")
+                  f"cpu median {row['cpu_median_us']:8.1f} us  p95 {row['cpu_p95_us']:8.1f} us  "
+                  f"exhaustive cpu median {row['exhaustive_cpu_median_us']:8.1f} us")
     record = {"benchmark": "object loop matching per query frame", "goal_us": 1000, "keyframes": args.keyframes,
               "load_average": [round(x, 2) for x in os.getloadavg()],
               "python": platform.python_version(), "cpu": platform.processor() or platform.machine(),

@@ -254,3 +254,15 @@ def test_per_class_thresholds_filter_each_class_and_round_trip():
         SemanticLibrary("lib", ("chair",), ("person",), 0.5, {}, {"person": 0.3})
     with pytest.raises(InputError, match=r"not in \[0, 1\]: chair"):
         SemanticLibrary("lib", ("chair",), ("person",), 0.5, {}, {"chair": 1.5})
+
+
+def test_batched_iou_is_box_iou_per_key_frame():
+    from vloc_runtime.detection import box_iou
+    from vloc_runtime.object_loop import _batched_iou
+
+    rng = np.random.default_rng(9)
+    corners = rng.uniform(0, 100, (6, 5, 2))
+    boxes_a = np.concatenate([corners, corners + rng.uniform(-5, 40, (6, 5, 2))], axis=-1)  # some degenerate
+    boxes_b = np.concatenate([c := rng.uniform(0, 100, (4, 2)), c + rng.uniform(1, 40, (4, 2))], axis=-1)
+    batched = _batched_iou(boxes_a, boxes_b)
+    assert all(np.array_equal(batched[k], box_iou(boxes_a[k], boxes_b)) for k in range(len(boxes_a)))

@@ -174,7 +174,7 @@ def _similarity(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.array([[a, -b, shift[0]], [b, a, shift[1]], [0.0, 0.0, 1.0]])
 
 
-def fit_homographies(source: np.ndarray, target: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+def fit_homographies(source: np.ndarray, target: np.ndarray, iterations: int = 5) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares homographies taking (K, P, 2) source points onto target points, P >= 4: (K, 3, 3), ok (K,).
 
     Normalised DLT (Hartley: centroid to 0, mean distance sqrt 2) for the start, then Levenberg-Marquardt
@@ -389,12 +389,15 @@ _MAX_PAIRINGS = 120
 
 
 def _batched_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU of (K, N, 4) x (M, 4) xyxy boxes -> (K, N, M): :func:`vloc_runtime.detection.box_iou` per key frame."""
+    """IoU of (K, N, 4) x (M, 4) xyxy boxes -> (K, N, M): :func:`vloc_runtime.detection.box_iou` per key frame
+    (the same operations on each element, so the same values)."""
     top_left = np.maximum(boxes_a[:, :, None, :2], boxes_b[None, None, :, :2])
     bottom_right = np.minimum(boxes_a[:, :, None, 2:], boxes_b[None, None, :, 2:])
-    intersection = np.clip(bottom_right - top_left, 0, None).prod(-1)
-    area_a = np.prod(np.clip(boxes_a[..., 2:] - boxes_a[..., :2], 0, None), -1)
-    area_b = np.prod(np.clip(boxes_b[:, 2:] - boxes_b[:, :2], 0, None), -1)
+    sides = np.maximum(bottom_right - top_left, 0)
+    intersection = sides[..., 0] * sides[..., 1]
+    sides_a = np.maximum(boxes_a[..., 2:] - boxes_a[..., :2], 0)
+    sides_b = np.maximum(boxes_b[:, 2:] - boxes_b[:, :2], 0)
+    area_a, area_b = sides_a[..., 0] * sides_a[..., 1], sides_b[:, 0] * sides_b[:, 1]
     return intersection / np.maximum(area_a[:, :, None] + area_b[None, None, :] - intersection, 1e-12)
 
 
@@ -632,15 +635,22 @@ def _group_scores(group: _SignatureGroup, query: FrameObjects, align: bool) -> n
     ious = _batched_iou(boxes, query_sorted)
     totals = np.zeros(count)
     large_blocks = []
+    singles_a, singles_b = [], []  # classes with one box on both sides: their pair is fixed
     for name, block_a in group.blocks.items():
         block_b = query_blocks.get(name)
         if block_b is None:
+            continue
+        if block_a.stop - block_a.start == 1 and block_b.stop - block_b.start == 1:
+            singles_a.append(block_a.start)
+            singles_b.append(block_b.start)
             continue
         block = ious[:, block_a, block_b]
         if _pairing_count(*block.shape[1:]) <= _MAX_PAIRINGS:
             totals += _block_optimum(block, maximize=True)[0]
         else:
             large_blocks.append(block)
+    if singles_a:
+        totals += ious[:, singles_a, singles_b].sum(axis=1)
     denominator = max(group.size, len(query))
     if large_blocks:
         # An assignment's sum is at most the sum of its rows' (and of its columns') best IoUs.
