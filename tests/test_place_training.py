@@ -190,3 +190,18 @@ def test_recipe_trains_through_vloc_train_and_reloads(tmp_path: Path) -> None:
     assert 0.0 <= metrics["test/auc_roc"] <= 1.0
     module = load_module_from_checkpoint(run / "checkpoints" / "best.ckpt", "siamese")
     assert module.place_loss.name == "batch_hard_triplet" and module.place_loss.options == {"margin": 0.2, "soft": False}
+
+
+def test_pair_augment_crops_follow_the_frames_aspect() -> None:
+    """The paper's augmentation on a 2:1 frame: crops are 2:1 windows, not the stretched middle.
+
+    Before the fix every crop of a 64x32 Nordland frame was the central ~35x32 window stretched
+    to 64 px wide (an absolute aspect ratio of 0.9-1.1 cannot fit a 2:1 frame at 70 % of its area).
+    """
+    from vloc_train.data.augment import PairAugment
+
+    ramp = np.repeat(np.repeat(np.linspace(0, 252, 64).astype(np.uint8)[None, :, None], 32, 0), 3, 2)
+    augment = PairAugment(size=(32, 64), crop_scale=(1.0, 1.0), crop_ratio=(1.0, 1.0), blur_p=0.0, jitter_p=0.0, seed=0)
+    assert np.array_equal(augment(ramp), ramp)
+    spans = [np.ptp(PairAugment(size=(32, 64), blur_p=0.0, jitter_p=0.0, seed=s)(ramp)[16].astype(int)) for s in range(5)]
+    assert min(spans) > 0.75 * 252  # a crop of >= 70 % of the area spans most of the ramp

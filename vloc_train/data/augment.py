@@ -78,7 +78,10 @@ class PairAugment(_Seeded):
     Args:
         size: output [height, width].
         crop_scale: area fraction of the crop (seed 000 uses random crops).
-        crop_ratio: aspect-ratio range of the crop.
+        crop_ratio: aspect-ratio range of the crop, as a multiple of the source image's own
+            width/height: a crop looks like the whole frame resized to ``size``, which is what
+            evaluation and the runtime feed the network (an absolute ratio cropped the middle
+            35 px of every 64x32 Nordland frame and stretched it 1.8x wide).
         blur_p / blur_sigma: probability and sigma range of the Gaussian blur.
         jitter_p, brightness, contrast, saturation, hue: colour jitter (torchvision semantics).
     """
@@ -99,9 +102,10 @@ class PairAugment(_Seeded):
     ) -> None:
         self.size = (int(size[0]), int(size[1]))
         self.seed = seed
+        self.crop_scale, self.crop_ratio = _pair(crop_scale), _pair(crop_ratio)
+        self._crops: dict[tuple[int, int], A.Compose] = {}  # one per source shape, seeded from the stream
         self.pipeline = A.Compose(
             [
-                A.RandomResizedCrop(size=self.size, scale=_pair(crop_scale), ratio=_pair(crop_ratio), p=1.0),
                 A.GaussianBlur(blur_limit=0, sigma_limit=_pair(blur_sigma), p=blur_p),
                 A.ColorJitter(
                     brightness=brightness, contrast=contrast, saturation=saturation, hue=hue, p=jitter_p
@@ -110,9 +114,25 @@ class PairAugment(_Seeded):
         )
         self._pipelines = (self.pipeline,)
 
+    def reseed(self, seed: int) -> None:
+        super().reseed(seed)
+        self._crops = {}
+
+    def _crop(self, height: int, width: int) -> A.Compose:
+        rng = self.rng
+        crop = self._crops.get((height, width))
+        if crop is None:
+            aspect = width / height
+            ratio = (self.crop_ratio[0] * aspect, self.crop_ratio[1] * aspect)
+            crop = A.Compose([A.RandomResizedCrop(size=self.size, scale=self.crop_scale, ratio=ratio, p=1.0)])
+            crop.set_random_seed(int(rng.integers(2**31)))
+            self._crops[(height, width)] = crop
+        return crop
+
     def __call__(self, image: np.ndarray) -> np.ndarray:
         _ = self.rng
-        return self.pipeline(image=image)["image"]
+        cropped = self._crop(image.shape[0], image.shape[1])(image=image)["image"]
+        return self.pipeline(image=cropped)["image"]
 
     def pair(self, image_a: np.ndarray, image_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return self(image_a), self(image_b)
