@@ -8,6 +8,9 @@ Examples::
     python scripts/bench_positioning.py --model lightv8n_320.onnx --model lightv8n_256x320.onnx \\
         --model lightv8n_640.onnx --model lightv8n_480x640.onnx --int8 \\
         --data datasets/markers_small --out outputs/bench_positioning.json
+    # one command from a checkpoint: exported here at each size, fp32 and int8, both modes
+    python scripts/bench_positioning.py --ckpt outputs/detect/lightv8n_cpu/<run>/checkpoints/best.ckpt \\
+        --imgsz 320 256x320 640 480x640 --int8 --out outputs/bench_positioning.json
     # plumbing / upper bound on speed: untrained networks exported here (PnP then sees no markers)
     python scripts/bench_positioning.py --untrained lightv8n --imgsz 320 256x320 640 480x640
 
@@ -114,6 +117,21 @@ def export_untrained(variant: str, imgsz: int | tuple[int, int], out: Path, num_
     return path
 
 
+def export_checkpoint(ckpt: Path, imgsz: tuple[int, int], out: Path) -> Path:
+    """A trained checkpoint exported at ``imgsz`` (h, w) through the project's exporter (``vloc-export`` does the same)."""
+    import torch
+
+    from vloc_train.export.onnx_export import export_onnx
+    from vloc_train.lit.base import load_module_from_checkpoint
+
+    torch.set_num_threads(1)
+    module = load_module_from_checkpoint(ckpt)
+    height, width = imgsz
+    path = out / f"{Path(ckpt).stem}_{height}x{width}.onnx"
+    return export_onnx(module, path, exported_from={"ckpt_path": str(ckpt), "by": "scripts/bench_positioning.py --ckpt"},
+                       image_size=(height, width)).path  # fmt: skip
+
+
 def load_frames(data: Path | None, count: int, camera_size: tuple[int, int]) -> tuple[list[np.ndarray], list[Path]]:
     """Up to ``count`` test-split frames of ``data`` and their paths; random frames when there is no set."""
     if data is not None:
@@ -188,13 +206,23 @@ def same_poses(first: list, second: list) -> bool:
 
 
 def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarray], paths: list[Path], data: Path | None,
-                modes: list[str], threads: int, pipeline_threads: int, passes: int, warmup: int) -> list[dict]:  # fmt: skip
-    """Every mode for one ONNX file; rows carry the file, its size, precision and provenance."""
+                modes: list[str], threads: int, pipeline_threads: int, passes: int, warmup: int,
+                low_score: float | None = None) -> list[dict]:  # fmt: skip
+    """Every mode for one ONNX file; rows carry the file, its size, precision and provenance.
+
+    ``low_score``: the detector keeps boxes down to that score and the positioner counts those
+    under the model's threshold only where their printed bits are read (``pnp --low-score``).
+    """
     rows, reference = [], None
     for mode in modes:
         ort_threads = pipeline_threads if mode == "pipelined" else threads
         model = load_onnx(path, "detect", threads=ort_threads)  # onnxruntime ignores OMP_NUM_THREADS: set its pool
-        pipeline = PositioningPipeline(Detector(model), positioner)
+        detector = Detector(model)
+        if low_score is not None:
+            positioner = MarkerPositioner(positioner.camera, positioner.markers, positioner.keypoints,
+                                          patterns=positioner.patterns, verified_below_score=detector.conf_threshold)  # fmt: skip
+            detector.conf_threshold = low_score
+        pipeline = PositioningPipeline(detector, positioner)
         figures, estimates = bench_run(pipeline, frames, mode, passes, warmup)
         row = {
             "model": str(path),
@@ -202,6 +230,7 @@ def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarra
             "precision": str(model.metadata.get("quantization", "fp32")),
             "exported_from": model.metadata.get("exported_from"),
             "onnxruntime_threads": ort_threads,
+            "low_score": low_score,
             **figures,
             "localisation": accuracy_figures(estimates, paths, data),
         }
@@ -254,12 +283,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", type=Path, action="append", default=[], help="detector ONNX file (repeatable)")
     parser.add_argument("--untrained", choices=sorted(UNTRAINED), action="append", default=[], help="export this variant untrained")
+    parser.add_argument("--ckpt", type=Path, action="append", default=[],
+                        help="trained checkpoint, exported here at every --imgsz (repeatable)")  # fmt: skip
     parser.add_argument("--imgsz", type=parse_size, nargs="+", default=[(320, 320), (640, 640)],
-                        help="input sizes for --untrained: N (square) or HxW (default 320 640)")  # fmt: skip
+                        help="input sizes for --untrained and --ckpt: N (square) or HxW (default 320 640)")  # fmt: skip
     parser.add_argument("--int8", action="store_true",
                         help="also time each model quantized to INT8 (scripts/bench_deploy.py's recipe, calibrated on the train split)")  # fmt: skip
     parser.add_argument("--data", type=Path, default=Path("datasets/markers_small"), help="markers dataset (camera.yaml, markers.csv, test images)")
     parser.add_argument("--keypoints", choices=KEYPOINT_MODES[:2], default="refined", help="PnP keypoints (default refined)")
+    parser.add_argument("--low-score", type=float, metavar="S",
+                        help="detector boxes down to score S, those under the model's threshold counted only where their bits are read")  # fmt: skip
     parser.add_argument("--modes", nargs="+", choices=("sequential", "pipelined"), default=["sequential", "pipelined"])
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime and OpenCV threads, sequential mode (default 2)")
     parser.add_argument("--pipeline-threads", type=int, default=1,
@@ -269,8 +302,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--out", type=Path, default=Path("outputs/bench_positioning.json"))
     args = parser.parse_args(argv)
-    if not args.model and not args.untrained:
-        parser.error("give --model FILE.onnx or --untrained VARIANT")
+    if not args.model and not args.untrained and not args.ckpt:
+        parser.error("give --model FILE.onnx, --ckpt CHECKPOINT or --untrained VARIANT")
+    for path in args.ckpt:
+        if not path.is_file():
+            parser.error(f"--ckpt {path}: no such file")
     for path in args.model:
         if not path.is_file():
             parser.error(f"--model {path}: no such file")
@@ -299,6 +335,9 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.untrained:
             for size in args.imgsz:
                 models.append(export_untrained(variant, size, Path(scratch)))
+        for ckpt in args.ckpt:
+            for size in args.imgsz:
+                models.append(export_checkpoint(ckpt, size, Path(scratch)))
         if args.int8:
             from bench_deploy import quantize_int8
 
@@ -308,10 +347,13 @@ def main(argv: list[str] | None = None) -> int:
                        for path in list(models)]  # fmt: skip
         for path in models:
             rows = bench_model(path, positioner, frames, paths, data, args.modes, args.threads, args.pipeline_threads,
-                               args.passes, args.warmup)  # fmt: skip
+                               args.passes, args.warmup, args.low_score)  # fmt: skip
             for row in rows:
                 if str(path).startswith(scratch):
-                    row["model"] = Path(path).name + " (made by this script: " + ("untrained export" if "untrained" in Path(path).name else "int8 of the --model file") + ")"
+                    made = "untrained export" if "untrained" in Path(path).name else "export of --ckpt"
+                    if row["precision"] == "int8":
+                        made = "int8 of an fp32 file above"
+                    row["model"] = f"{Path(path).name} (made by this script: {made})"
             results += rows
     report = {
         "started_utc": started,

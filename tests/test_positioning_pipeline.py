@@ -126,3 +126,23 @@ def test_pnp_command_pipeline_matches_sequential_with_an_exported_detector(tmp_p
         assert report["localisable_frames"] == 3  # every rendered frame shows its 6 markers whole
         outputs[name] = (tmp_path / name / "poses.csv").read_text()
     assert outputs["sequential"] == outputs["pipelined"]
+
+
+def test_bench_positioning_times_both_modes_and_reports_the_load(scene) -> None:
+    """scripts/bench_positioning.py's run: stage percentiles, FPS, load; the pipelined poses equal the sequential ones."""
+    from test_pnp import _scripts
+
+    _scripts()
+    from bench_positioning import bench_run, same_poses
+
+    frames, poses = scene
+    pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
+    sequential, first = bench_run(pipeline, frames, "sequential", passes=2, warmup=1)
+    pipelined, second = bench_run(pipeline, frames, "pipelined", passes=2, warmup=1)
+    assert sequential["frames_timed"] == pipelined["frames_timed"] == 2 * len(frames)
+    for figures in (sequential, pipelined):
+        assert set(figures["stage_ms"]) == set(STAGES) and figures["fps"] > 0
+        assert all(s["p50"] <= s["p95"] for s in figures["stage_ms"].values())
+        assert len(figures["load_before"]["load_average_1_5_15min"]) == 3
+    assert len(first) == len(frames) and same_poses(first, second) and all(e.ok for e in first)
+    assert not same_poses(first, second[::-1])
