@@ -8,7 +8,7 @@ from torch import nn
 
 from vloc_train.models.blocks import count_parameters
 from vloc_train.models.siamese import (
-    BACKBONES,
+    BUILT_IN_BACKBONES,
     EmbeddingBranch,
     SiameseNetwork,
     build_backbone,
@@ -54,7 +54,7 @@ def test_model_sizes_near_the_papers() -> None:
 def test_unknown_backbone() -> None:
     with pytest.raises(ValueError, match="yolov5"):
         build_backbone("vgg16")
-    assert set(BACKBONES) == {"yolov5", "resnet18", "resnet50", "alexnet", "googlenet"}
+    assert set(BUILT_IN_BACKBONES) == {"yolov5", "resnet18", "resnet50", "alexnet", "googlenet"}
 
 
 @pytest.mark.parametrize("name", ["yolov5", "resnet18"])

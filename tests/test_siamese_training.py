@@ -75,7 +75,7 @@ def test_plots_written(run_dir: Path) -> None:
 def test_checkpoint_loads_safely_with_the_threshold(run_dir: Path) -> None:
     best = run_dir / "checkpoints" / "best.ckpt"
     checkpoint = torch.load(best, map_location="cpu", weights_only=True)
-    assert checkpoint["hyper_parameters"]["backbone"] == "yolov5"
+    assert checkpoint["hyper_parameters"]["backbone"] == {"_target_": "vloc_train.models.siamese.yolov5_backbone"}
     module = SiameseModule.load_from_checkpoint(best, map_location="cpu", weights_only=True)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert float(module.distance_threshold) == pytest.approx(metrics["val/threshold"])

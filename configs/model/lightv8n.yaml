@@ -1,6 +1,14 @@
 # Lightv8n (seed 002): GDetect head + TrimYOLO structure + Wise-IoU v3.
 # Every variant is these three choices: head (detect | gdetect), structure (full | trim), box_loss.
 _target_: vloc_train.lit.detect.DetectionModule
+# model.network is a spec DetectionModule builds itself (with num_classes and the options below),
+# so Hydra passes it through instead of building it first.
+_recursive_: false
+# The family (ONNX metadata) and its network's constructor; a new architecture is a config like
+# this one with its own name and constructor (docs/detection.md, "Adding an architecture").
+architecture: yolov8
+network:
+  _target_: vloc_train.models.detectors.yolov8_network
 num_classes: 13
 # null: taken from the dataset YAML at setup (and stored in checkpoints / ONNX metadata)
 class_names: null

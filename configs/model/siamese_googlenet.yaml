@@ -1,7 +1,12 @@
 # Siamese GoogLeNet (seed 000 Table I), torchvision, weights=None, no auxiliary heads.
 # Head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, embedding_dim) -> Sigmoid; contrastive loss.
 _target_: vloc_train.lit.siamese.SiameseModule
-backbone: googlenet
+# model.backbone is a spec the network builds itself, so Hydra passes it through unbuilt.
+_recursive_: false
+# The feature extractor's constructor (returns the module and its output channels); a new
+# backbone is a constructor and a config file. A built-in name (model.backbone=googlenet) works too.
+backbone:
+  _target_: vloc_train.models.siamese.googlenet_backbone
 embedding_dim: 1000
 # euclidean (the paper) | l2_euclidean | cosine
 distance: euclidean

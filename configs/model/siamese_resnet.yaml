@@ -1,7 +1,12 @@
 # Siamese ResNet-50 (seed 000's 98 MB baseline), torchvision, weights=None.
 # Head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, embedding_dim) -> Sigmoid; contrastive loss.
 _target_: vloc_train.lit.siamese.SiameseModule
-backbone: resnet50
+# model.backbone is a spec the network builds itself, so Hydra passes it through unbuilt.
+_recursive_: false
+# The feature extractor's constructor (returns the module and its output channels); a new
+# backbone is a constructor and a config file. A built-in name (model.backbone=resnet50) works too.
+backbone:
+  _target_: vloc_train.models.siamese.resnet50_backbone
 embedding_dim: 1000
 # euclidean (the paper) | l2_euclidean | cosine
 distance: euclidean

@@ -1,7 +1,12 @@
 # Siamese YOLOv5s (seed 000): this project's CSPDarknet (512x7x7 at 224) + the paper's head.
 # Head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, embedding_dim) -> Sigmoid; contrastive loss.
 _target_: vloc_train.lit.siamese.SiameseModule
-backbone: yolov5
+# model.backbone is a spec the network builds itself, so Hydra passes it through unbuilt.
+_recursive_: false
+# The feature extractor's constructor (returns the module and its output channels); a new
+# backbone is a constructor and a config file. A built-in name (model.backbone=yolov5) works too.
+backbone:
+  _target_: vloc_train.models.siamese.yolov5_backbone
 embedding_dim: 1000
 # euclidean (the paper) | l2_euclidean | cosine
 distance: euclidean

@@ -5,6 +5,8 @@ defaults:
   - yolov8n
   - _self_
 architecture: yolov3_tiny
+network:
+  _target_: vloc_train.models.detectors.yolov3_tiny_network
 scale: tiny
 # anchor-based heads: giou | ciou; gains as YOLOv5's / YOLOv7's hyp (dfl_gain and reg_max do not apply)
 box_loss: ciou

@@ -6,6 +6,8 @@ defaults:
   - yolov8n
   - _self_
 architecture: yolov5
+network:
+  _target_: vloc_train.models.detectors.yolov5_network
 scale: n
 # anchor-based heads: giou | ciou; gains as YOLOv5's / YOLOv7's hyp (dfl_gain and reg_max do not apply)
 box_loss: ciou

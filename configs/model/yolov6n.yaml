@@ -7,6 +7,8 @@ defaults:
   - yolov8n
   - _self_
 architecture: yolov6
+network:
+  _target_: vloc_train.models.detectors.yolov6_network
 scale: n
 # direct distances (YOLOv6 v3.0 N); >= 2 predicts DFL bins instead (YOLOv6-M/L)
 reg_max: 0

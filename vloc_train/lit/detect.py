@@ -2,10 +2,12 @@
 
 Every variant is a constructor argument (so a Hydra config): ``head`` (detect | gdetect),
 ``structure`` (full | trim), ``scale`` (n | s), ``box_loss`` (ciou, giou, diou, wiou_v1..3).
-``architecture`` (default ``yolov8``) swaps in the seed 002 Table 4 baselines (``yolov3_tiny``,
-``yolov5``, ``yolov6``, ``yolov7_tiny``; :mod:`vloc_train.models.detectors`), trained, evaluated
-and exported through the same code; anchor-based heads use the YOLOv5 loss (gains ``box_gain``,
-``obj_gain``, ``cls_gain``), YOLOv6 the task-aligned one.
+``network`` (a Hydra spec, ``{_target_: <constructor>}``, in every model config) names the network;
+``architecture`` (default ``yolov8``) names its family, and without ``network`` picks a built-in one:
+the seed 002 Table 4 baselines (``yolov3_tiny``, ``yolov5``, ``yolov6``, ``yolov7_tiny``;
+:mod:`vloc_train.models.detectors`) are trained, evaluated and exported through the same code;
+anchor-based heads use the YOLOv5 loss (gains ``box_gain``, ``obj_gain``, ``cls_gain``), YOLOv6 the
+task-aligned one.
 
 Optimisation follows ultralytics / seed 002: SGD (Nesterov) in three parameter groups
 (weights with weight decay; BatchNorm weights and all biases without), linear decay from
@@ -52,8 +54,8 @@ from vloc_train.models.box_ops import postprocess_predictions
 from vloc_train.models.detectors import (
     build_detection_loss,
     build_detector,
-    check_options,
     describe_architecture,
+    network_spec,
 )
 from vloc_train.models.yolov8 import DecodedDetector
 
@@ -102,16 +104,19 @@ class DetectionModule(VlocModule):
         architecture: str = "yolov8",
         obj_gain: float = 1.0,
         semantic_library: Any = None,
+        network: dict[str, Any] | None = None,
     ):
         super().__init__()
+        # The network's constructor as a plain spec (model configs give one; None: the built-in
+        # family ``architecture``), kept in the hyperparameters so a checkpoint rebuilds it.
+        network = network_spec(network, architecture)
         # A semantic library (seed 001: the classes that may describe a place) travels in the export's
         # metadata as JSON (key semantic_library); given as a SemanticLibrary, a mapping or None.
         semantic_library = library_mapping(semantic_library)
         self.save_hyperparameters()
         # Same rule as the datamodule: round up to a multiple of the largest stride, with a warning.
         self.hparams.imgsz = round_image_size(imgsz)
-        check_options(architecture, scale, head, structure, trim_heads, reg_max, box_loss)
-        self.model = build_detector(architecture, num_classes, scale, head, structure, reg_max, trim_heads)
+        self.model = build_detector(architecture, num_classes, scale, head, structure, reg_max, trim_heads, network)
         self.criterion = build_detection_loss(
             architecture, self.model, num_classes, reg_max, box_loss, box_gain, cls_gain, dfl_gain, obj_gain,
             wiou_alpha=wiou_alpha, wiou_delta=wiou_delta, wiou_momentum=wiou_momentum or 0.01,
@@ -318,7 +323,7 @@ class DetectionModule(VlocModule):
             "soft_nms_sigma": json.dumps(hp.soft_nms_sigma),
             "letterbox": "centred, aspect kept, pad 114",
             "letterbox_pad": "114",
-            "architecture": json.dumps(describe_architecture(hp.get("architecture", "yolov8"), hp.scale, hp.head, hp.structure, hp.trim_heads, hp.reg_max, hp.box_loss)),
+            "architecture": json.dumps(describe_architecture(hp.get("architecture", "yolov8"), hp.scale, hp.head, hp.structure, hp.trim_heads, hp.reg_max, hp.box_loss, self.model, hp.get("network"))),
             **({SEMANTIC_LIBRARY_KEY: SemanticLibrary.from_mapping(hp.semantic_library).to_json()}
                if hp.get("semantic_library") else {}),
         }

@@ -9,7 +9,8 @@ embeddings; "same place" means a small distance.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import torch
 import torchvision
@@ -17,17 +18,23 @@ from torch import nn
 from torch.fx.experimental.optimization import fuse as fx_fuse_conv_bn
 
 from vloc_train.models.blocks import fuse_model
+from vloc_train.models.network_spec import build_from_spec, plain_spec, target_of
 from vloc_train.models.yolov5 import CSPDarknet
 
 DISTANCES = ("euclidean", "l2_euclidean", "cosine")
 
 
-def _yolov5_backbone(yolo_scale: str = "s") -> tuple[nn.Module, int]:
+# ------------------------------------------------------------------ backbone constructors
+# A backbone is named in its model config by a Hydra spec, ``backbone: {_target_: <constructor>}``;
+# the constructor returns (feature extractor, channels of its output map) and may take
+# ``yolo_scale``. A new backbone is a constructor and a config file, nothing here changes.
+def yolov5_backbone(yolo_scale: str = "s") -> tuple[nn.Module, int]:
+    """This project's YOLOv5 CSPDarknet (v6.0 layout; scale s: 512 x 7 x 7 at 224)."""
     backbone = CSPDarknet(yolo_scale)
     return backbone, backbone.out_channels
 
 
-def _resnet_backbone(builder: Callable[..., torchvision.models.ResNet]) -> tuple[nn.Module, int]:
+def _resnet_features(builder: Callable[..., torchvision.models.ResNet]) -> tuple[nn.Module, int]:
     resnet = builder(weights=None)
     channels = resnet.fc.in_features
     # Everything up to (not including) the classifier's pooling: the stride-32 feature map.
@@ -35,12 +42,24 @@ def _resnet_backbone(builder: Callable[..., torchvision.models.ResNet]) -> tuple
     return features, channels
 
 
-def _alexnet_backbone() -> tuple[nn.Module, int]:
+def resnet18_backbone() -> tuple[nn.Module, int]:
+    """torchvision ResNet-18 without its classifier, from scratch."""
+    return _resnet_features(torchvision.models.resnet18)
+
+
+def resnet50_backbone() -> tuple[nn.Module, int]:
+    """torchvision ResNet-50 without its classifier, from scratch (seed 000's 98 MB baseline)."""
+    return _resnet_features(torchvision.models.resnet50)
+
+
+def alexnet_backbone() -> tuple[nn.Module, int]:
+    """torchvision AlexNet's convolutional features, from scratch."""
     alexnet = torchvision.models.alexnet(weights=None)
     return alexnet.features, 256
 
 
-def _googlenet_backbone() -> tuple[nn.Module, int]:
+def googlenet_backbone() -> tuple[nn.Module, int]:
+    """torchvision GoogLeNet up to inception5b, without auxiliary heads, from scratch."""
     googlenet = torchvision.models.googlenet(weights=None, aux_logits=False, init_weights=True)
     names = [
         "conv1", "maxpool1", "conv2", "conv3", "maxpool2", "inception3a", "inception3b", "maxpool3",
@@ -49,20 +68,41 @@ def _googlenet_backbone() -> tuple[nn.Module, int]:
     return nn.Sequential(*(getattr(googlenet, name) for name in names)), 1024
 
 
-# Name -> constructor returning (feature extractor, channels of its output map).
-BACKBONES: dict[str, Callable[..., tuple[nn.Module, int]]] = {
-    "yolov5": _yolov5_backbone,
-    "resnet18": lambda: _resnet_backbone(torchvision.models.resnet18),
-    "resnet50": lambda: _resnet_backbone(torchvision.models.resnet50),
-    "alexnet": _alexnet_backbone,
-    "googlenet": _googlenet_backbone,
-}
+# The names that stand for a constructor above (``<name>_backbone``): ``backbone="resnet50"`` from
+# Python callers, command-line overrides and checkpoints from before backbone specs. A new
+# backbone needs no entry: its config names its constructor.
+BUILT_IN_BACKBONES = ("yolov5", "resnet18", "resnet50", "alexnet", "googlenet")
 
 
-def build_backbone(name: str, yolo_scale: str = "s") -> tuple[nn.Module, int]:
-    if name not in BACKBONES:
-        raise ValueError(f"unknown Siamese backbone {name!r}; choose from {', '.join(BACKBONES)}")
-    return BACKBONES[name](yolo_scale) if name == "yolov5" else BACKBONES[name]()
+def backbone_spec(backbone: str | Mapping[str, Any]) -> dict[str, Any]:
+    """A backbone's spec: a built-in name as ``{_target_: ...<name>_backbone}``, a mapping as it is."""
+    if isinstance(backbone, str):
+        if backbone not in BUILT_IN_BACKBONES:
+            raise ValueError(
+                f"unknown Siamese backbone {backbone!r}; choose from {', '.join(BUILT_IN_BACKBONES)} "
+                "(another backbone: model.backbone._target_ = its constructor)"
+            )
+        return {"_target_": target_of(globals()[f"{backbone}_backbone"])}
+    return plain_spec(backbone, "model.backbone")
+
+
+def backbone_label(backbone: str | Mapping[str, Any]) -> str:
+    """A short name: the built-in name, else the constructor's ``_target_``."""
+    spec = backbone_spec(backbone)
+    built_in = {target_of(globals()[f"{name}_backbone"]): name for name in BUILT_IN_BACKBONES}
+    return built_in.get(spec["_target_"], spec["_target_"])
+
+
+def build_backbone(backbone: str | Mapping[str, Any], yolo_scale: str = "s") -> tuple[nn.Module, int]:
+    """(feature extractor, output channels) of a built-in name or a ``{_target_: ...}`` spec.
+
+    ``yolo_scale`` goes to constructors that take it (the YOLOv5 one) and is ignored by the others.
+    """
+    built, _ = build_from_spec(backbone_spec(backbone), "model.backbone", {"yolo_scale": yolo_scale})
+    ok = isinstance(built, tuple) and len(built) == 2 and isinstance(built[0], nn.Module) and isinstance(built[1], int)
+    if not ok:
+        raise ValueError(f"backbone {backbone_label(backbone)!r}: the constructor must return (nn.Module, output channels)")
+    return built
 
 
 class EmbeddingHead(nn.Module):
@@ -113,7 +153,7 @@ class EmbeddingBranch(nn.Module):
 
     def __init__(
         self,
-        backbone: str = "yolov5",
+        backbone: str | Mapping[str, Any] = "yolov5",
         embedding_dim: int = 1000,
         mean: list[float] | None = None,
         std: list[float] | None = None,
@@ -121,7 +161,7 @@ class EmbeddingBranch(nn.Module):
         input_norm: str = "fixed",
     ):
         super().__init__()
-        self.backbone_name = backbone
+        self.backbone_name = backbone_label(backbone)
         self.normalize = InputNormalize(mean or [0.0, 0.0, 0.0], std or [1.0, 1.0, 1.0], input_norm)
         self.backbone, self.feature_channels = build_backbone(backbone, yolo_scale)
         self.head = EmbeddingHead(self.feature_channels, embedding_dim)
@@ -150,7 +190,7 @@ class SiameseNetwork(nn.Module):
 
     def __init__(
         self,
-        backbone: str = "yolov5",
+        backbone: str | Mapping[str, Any] = "yolov5",
         embedding_dim: int = 1000,
         distance: str = "euclidean",
         mean: list[float] | None = None,
@@ -177,7 +217,7 @@ class SiameseNetwork(nn.Module):
 def fused_branch(branch: EmbeddingBranch) -> nn.Module:
     """A deployable copy of a branch: eval mode, every BatchNorm folded into its convolution."""
     deployed = copy.deepcopy(branch).cpu().eval()
-    if deployed.backbone_name == "yolov5":
+    if isinstance(deployed.backbone, CSPDarknet):
         return fuse_model(deployed)
     # torchvision backbones keep BatchNorm as separate modules; torch.fx folds each Conv2d+BN pair.
     return fx_fuse_conv_bn(deployed).eval()

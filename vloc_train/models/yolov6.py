@@ -258,6 +258,9 @@ def anchor_aided_parameters(num_classes: int, in_channels: tuple[int, ...], anch
 class YoloV6(nn.Module):
     """YOLOv6 v3.0 detector. ``forward`` gives the raw maps per level (P3, P4, P5); ``predict`` the decoded (N, 4 + nc, A)."""
 
+    # The task-aligned assigner's settings YOLOv6 trains with (the detection loss reads them).
+    assigner_settings = YOLOV6_ASSIGNER
+
     def __init__(self, num_classes: int = 80, scale: str = "n", reg_max: int = 0, in_channels: int = 3):
         super().__init__()
         if scale not in YOLOV6_SCALES:
