@@ -183,14 +183,24 @@ def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     load_after = machine_load()
     stage_ms = {stage: _percentiles([r.stage_ms[stage] for r in results]) for stage in STAGES}
+    stage_cpu = {stage: statistics.fmean(r.stage_cpu_ms[stage] for r in results) for stage in STAGES}
     per_frame = [sum(r.stage_ms.values()) for r in results]
+    network_cpu = stage_cpu["pre"] + stage_cpu["infer"] + stage_cpu["decode"]
+    geometry_cpu = stage_cpu["refine"] + stage_cpu["pnp"]
+    # What an idle machine would give, from each thread's own CPU time per stage: one thread does
+    # all stages in turn (sequential), or the two halves overlap and the slower one sets the pace.
+    # Only valid with onnxruntime on 1 thread (its pool's CPU is not seen by thread_time).
+    bound = network_cpu + geometry_cpu if mode == "sequential" else max(network_cpu, geometry_cpu)
     return {
         "mode": mode,
+        "onnxruntime_threads_note": "fps_from_thread_cpu counts onnxruntime's work only with 1 thread",
         "frames_timed": len(results),
         "fps": len(results) / elapsed,
         "wall_ms_per_frame": 1000.0 * elapsed / len(results),
         "stage_ms": stage_ms,
         "sum_of_stages_ms": _percentiles(per_frame),
+        "stage_thread_cpu_ms_mean": stage_cpu,
+        "fps_from_thread_cpu": 1000.0 / bound if bound > 0 else None,
         # CPU time of all this process's threads: what the frames cost, whatever else runs on the machine.
         "cpu_ms_per_frame": 1000.0 * cpu / len(results),
         "load_before": load_before,
@@ -242,7 +252,7 @@ def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarra
         stages = " + ".join(f"{s} {row['stage_ms'][s]['p50']:.2f}" for s in STAGES)
         rate = row["localisation"]
         print(f"{Path(path).name} {row['imgsz'][0]}x{row['imgsz'][1]} {row['precision']} {mode} (ort {ort_threads} thr): "
-              f"{row['fps']:.1f} FPS, p50 {stages} ms; localised {rate['localised']}/{rate['frames']}"
+              f"{row['fps']:.1f} FPS (from thread CPU {row['fps_from_thread_cpu'] or 0:.1f}), p50 {stages} ms; localised {rate['localised']}/{rate['frames']}"
               + (f", localisable {rate['localised_localisable']}/{rate['localisable_frames']}" if "localisable_frames" in rate else "")
               + f"; load {row['load_before']['load_average_1_5_15min']}", file=sys.stderr)  # fmt: skip
     return rows

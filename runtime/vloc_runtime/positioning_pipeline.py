@@ -77,39 +77,56 @@ class PositioningPipeline:
 
 @dataclass
 class FrameResult:
-    """One frame's pose and the wall time of each stage (ms, keys :data:`STAGES`)."""
+    """One frame's pose, the wall time of each stage and the CPU time of the thread that ran it (ms, keys :data:`STAGES`).
+
+    ``stage_cpu_ms`` counts only the running thread's CPU: what a stage costs however loaded the
+    machine is, except work on other threads (onnxruntime's pool when it has more than 1 thread).
+    """
 
     estimate: PoseEstimate
     stage_ms: dict[str, float] = field(default_factory=dict)
+    stage_cpu_ms: dict[str, float] = field(default_factory=dict)
 
 
-def _detect(pipeline: PositioningPipeline, image_bgr: np.ndarray) -> tuple[list[MarkerObservation], object, dict]:
-    """The network half of a frame: pre, infer, decode, with their wall times."""
-    t0 = time.perf_counter()
+def _clocks() -> tuple[float, float]:
+    return time.perf_counter(), time.thread_time()
+
+
+def _elapsed(names: Sequence[str], marks: list[tuple[float, float]]) -> tuple[dict, dict]:
+    """(wall ms, thread CPU ms) per stage from the clock readings taken between the stages."""
+    wall = {name: 1e3 * (marks[k + 1][0] - marks[k][0]) for k, name in enumerate(names)}
+    cpu = {name: 1e3 * (marks[k + 1][1] - marks[k][1]) for k, name in enumerate(names)}
+    return wall, cpu
+
+
+def _detect(pipeline: PositioningPipeline, image_bgr: np.ndarray) -> tuple[list[MarkerObservation], object, tuple]:
+    """The network half of a frame: pre, infer, decode, with their wall and CPU times."""
+    marks = [_clocks()]
     tensor, context = pipeline.preprocess(image_bgr)
-    t1 = time.perf_counter()
+    marks.append(_clocks())
     outputs = pipeline.infer(tensor)
-    t2 = time.perf_counter()
+    marks.append(_clocks())
     observations = pipeline.detections(outputs, context)
-    t3 = time.perf_counter()
-    return observations, context, {"pre": 1e3 * (t1 - t0), "infer": 1e3 * (t2 - t1), "decode": 1e3 * (t3 - t2)}
+    marks.append(_clocks())
+    return observations, context, _elapsed(("pre", "infer", "decode"), marks)
 
 
-def _locate(pipeline: PositioningPipeline, observations, context, stage_ms: dict) -> FrameResult:
+def _locate(pipeline: PositioningPipeline, observations, context, times: tuple) -> FrameResult:
     """The geometry half of a frame: refine, pnp."""
-    t0 = time.perf_counter()
+    marks = [_clocks()]
     frame = pipeline.keypoints(observations, context)
-    t1 = time.perf_counter()
+    marks.append(_clocks())
     estimate = pipeline.solve(frame)
-    t2 = time.perf_counter()
-    return FrameResult(estimate, {**stage_ms, "refine": 1e3 * (t1 - t0), "pnp": 1e3 * (t2 - t1)})
+    marks.append(_clocks())
+    wall, cpu = _elapsed(("refine", "pnp"), marks)
+    return FrameResult(estimate, {**times[0], **wall}, {**times[1], **cpu})
 
 
 def run_sequential(pipeline: PositioningPipeline, images: Iterable[np.ndarray]) -> Iterator[FrameResult]:
     """Each image through all five stages, one after the other, on the calling thread."""
     for image_bgr in images:
-        observations, context, stage_ms = _detect(pipeline, image_bgr)
-        yield _locate(pipeline, observations, context, stage_ms)
+        observations, context, times = _detect(pipeline, image_bgr)
+        yield _locate(pipeline, observations, context, times)
 
 
 class _Failure:
@@ -163,8 +180,8 @@ def run_pipelined(
                 return
             if isinstance(item, _Failure):
                 raise item.error
-            observations, context, stage_ms = item
-            yield _locate(pipeline, observations, context, stage_ms)
+            observations, context, times = item
+            yield _locate(pipeline, observations, context, times)
     finally:
         stop.set()
         worker.join()
