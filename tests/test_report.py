@@ -178,7 +178,11 @@ def test_html_is_self_contained_and_says_what_the_markdown_says(tmp_path: Path) 
     for seed in (1, 2):
         make_run(runs, "siamese_yolov5_cpu", seed, {"test/accuracy": 0.9 + seed / 100, "test/auc_roc": 0.95}, task="siamese",
                  tags=["seed000", "table1"], monitor="val/auc_roc", scores=scores)  # fmt: skip
+    stale = tmp_path / "report" / "figures" / "table9_from_an_earlier_report.png"
+    stale.parent.mkdir(parents=True)
+    stale.write_bytes(_tiny_png())
     code, _, stderr, out = _report(tmp_path, runs)
+    assert not stale.exists()  # an earlier report's figure in the same folder is removed
     assert code == 0, stderr
     markdown, page = (out / "report.md").read_text(), (out / "report.html").read_text()
     referenced = re.findall(r"\]\((figures/[^)]+\.png)\)", markdown)

@@ -88,6 +88,11 @@ class Page:
         markdown_path, html_path = directory / f"{stem}.md", directory / f"{stem}.html"
         atomic_write_text(markdown_path, self.markdown())
         atomic_write_text(html_path, self.html())
+        # Figures of an earlier report into the same folder would sit beside this one's unreferenced.
+        current = {block.name for block in self.blocks if isinstance(block, Figure)}
+        for stale in (directory / FIGURES).glob("*.png"):
+            if stale.name not in current:
+                stale.unlink()
         return markdown_path, html_path
 
 
