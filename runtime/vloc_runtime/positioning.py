@@ -27,10 +27,12 @@ Keypoint sources (``keypoints=``):
 
 Flag choice: coplanar world points -> IPPE (both of its solutions are ranked, and the one
 with the camera above the ground and in front of the markers wins); otherwise SQPNP; then
-Levenberg-Marquardt refinement (``solvePnPRefineLM``). With 5 or more markers RANSAC
-(AP3P minimal samples) first rejects outlier markers (a wrong class id puts a marker at
-the wrong place); from 3 markers on, a leave-one-out check drops a marker that disagrees
-with all the others (an occluder fused with its border).
+Levenberg-Marquardt refinement (``solvePnPRefineLM``). Markers with squares are checked
+against each other (a consensus of the pose of all markers and of single markers: a wrong
+class id, a covered corner or a misfitted square puts a marker out); with box centres only,
+RANSAC (AP3P minimal samples, 5 or more markers) and a leave-one-out check (3 or more) do
+that job. The keypoint stage (:meth:`MarkerPositioner.frame_keypoints`) and the PnP stage
+(:meth:`MarkerPositioner.solve_frame`) can run separately (``positioning_pipeline``).
 
 Degenerate frames get a status and no pose; the caller goes on with the next frame.
 """
