@@ -11,8 +11,9 @@ chosen on the val split, ``--choose-on``; see ``_choose_on``). Dynamic objects: 
 
 Per row: precision and recall at the method's threshold (objects 0.8 as the paper, Siamese 0.5 =
 the model's distance threshold, fused 0.5), max recall at 100 % precision and PR-AUC
-(``vloc_runtime.object_loop_pipeline``). Writes ``<out>/object_loops.json``, ``<out>/object_loops.md``
-and PR curves ``<out>/pr_<boxes>_<dynamic>_<lighting>.png``.
+(``vloc_runtime.object_loop_pipeline``). Writes ``<out>/object_loops.json``, ``<out>/object_loops.md``,
+PR curves ``<out>/pr_<boxes>_<dynamic>_<lighting>.png`` and the val-chosen library
+``<out>/library_val.json`` (``vloc-runtime loop --library``).
 
     python scripts/object_loop_table.py --dataset datasets/objects_small \\
         --detector outputs/.../objects_yolov8n_cpu.onnx \\
@@ -273,6 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         "rows": rows, "seconds": round(time.perf_counter() - started, 1),
     }
     atomic_write_text(args.out / "object_loops.json", json.dumps(record, indent=2) + "\n")
+    if choice is not None:  # for vloc-runtime loop --library
+        atomic_write_text(args.out / f"library_{choice['split']}.json", choice["library"].to_json() + "\n")
     _visits_figure(args.dataset, args.split, names, library, frames, args.out / "visits.png")
     lines = ["| boxes | dynamic | lighting | method | precision | recall | max recall @ P=1 | PR-AUC | positives |",
              "|---|---|---|---|---|---|---|---|---|"]
