@@ -142,9 +142,9 @@ def test_dfl_is_stable_for_large_logits():
     torch.testing.assert_close(distances[0, :, 0], torch.tensor([5.0, 7.5, 7.5, 7.5]))
 
 
-def test_export_graph_has_no_softmax_and_constant_anchors(tmp_path):
-    """The deployment graph's decoding: no Softmax (slow over a non-last axis in onnxruntime) and no
-    shape arithmetic for the anchors (they are constants of the fixed input size)."""
+def test_export_graph_has_no_softmax_slices_or_anchor_arithmetic():
+    """The deployment graph: no Softmax (slow over a non-last axis in onnxruntime), no channel slices
+    in the C2f layers, no shape arithmetic for the anchors (constants of the fixed input size)."""
     import io
     import warnings
 
@@ -161,5 +161,7 @@ def test_export_graph_has_no_softmax_and_constant_anchors(tmp_path):
     assert "Conv" in ops and "Exp" in ops
     assert not ops & {"Softmax", "Range", "ConstantOfShape"}
     constants = {init.name for init in graph.initializer} | {o for n in graph.node if n.op_type == "Constant" for o in n.output}
-    anchor_grid = [node for node in graph.node if node.op_type == "Expand"]  # torch.meshgrid of the anchors
-    assert anchor_grid and all(set(node.input) <= constants for node in anchor_grid)
+    # C2f's split convolution is two convolutions once fused: no channel slicing in the layers
+    assert not [node.name for node in graph.node if node.op_type in ("Slice", "Split") and "/layer" in node.name]
+    # torch.meshgrid of the anchors, when the exporter has not folded it: constant inputs only
+    assert all(set(node.input) <= constants for node in graph.node if node.op_type == "Expand")

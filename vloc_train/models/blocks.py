@@ -175,12 +175,40 @@ class C2f(nn.Module):
         self.blocks = nn.ModuleList(
             Bottleneck(self.hidden, self.hidden, shortcut, groups, kernels=(3, 3), expansion=1.0) for _ in range(repeats)
         )
+        self.split_halves: nn.ModuleList | None = None  # the deployment form of ``split``, built by fuse()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        outputs = list(self.split(x).chunk(2, dim=1))
+        if self.split_halves is not None:
+            outputs = [half(x) for half in self.split_halves]
+        else:
+            outputs = list(self.split(x).chunk(2, dim=1))
         for block in self.blocks:
             outputs.append(block(outputs[-1]))
         return self.merge(torch.cat(outputs, dim=1))
+
+    @torch.no_grad()
+    def fuse(self) -> None:
+        """Fold the BatchNorms and cut the 1x1 ``split`` convolution into two of ``hidden`` channels each.
+
+        The same function and the same weights (so the same parameter count), but the two halves
+        need no channel slicing: onnxruntime runs a slice outside its blocked NCHWc layout, which
+        costs a reorder out, two slices and reorders back in every C2f, and keeps the bottlenecks'
+        residual additions out of the convolutions (scripts/bench_lightv8n.py; docs/detection.md).
+        """
+        if self.split_halves is not None:
+            return
+        self.split.fuse()
+        fused = self.split.conv
+        halves = []
+        for part in (slice(0, self.hidden), slice(self.hidden, 2 * self.hidden)):
+            half = Conv(fused.in_channels, self.hidden, 1, 1, activation=self.split.act)
+            half.conv = nn.Conv2d(fused.in_channels, self.hidden, 1, bias=True).to(fused.weight.device)
+            half.conv.weight.copy_(fused.weight[part])
+            half.conv.bias.copy_(fused.bias[part])
+            half.bn = None
+            halves.append(half)
+        self.split_halves = nn.ModuleList(halves)
+        self.split = None
 
 
 class SPPF(nn.Module):
