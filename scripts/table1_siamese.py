@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stage", choices=("val", "test"), default="test", help="which split's metrics to show (default test)")
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown here as well as to stdout")
     args = parser.parse_args(argv)
-    runs = tables.seed_summaries(args.paths, ROWS, "table1_siamese")
+    runs = tables.seed_summaries(args.paths, ROWS, "table1_siamese", paper_tag="seed000")
     if not runs:
         print("table1_siamese: error: no Siamese Table I runs (siamese_yolov5/resnet/alexnet/googlenet) found", file=sys.stderr)
         return 2

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if not args.runs and args.bench is None:
         parser.error("give run folders, --bench, or both")
-    metrics = tables.seed_summaries(args.runs, ROWS, "table4_baselines")
+    metrics = tables.seed_summaries(args.runs, ROWS, "table4_baselines", paper_tag="seed002")
     text, records = table_text(metrics, tables.bench_rows(args.bench, args.bench_imgsz), args.stage)
     tables.emit_table(text, records, args.out, args.json, [label for name, label in ROWS if name not in metrics])
     return 0

@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=None, help="write the Markdown table here (default: stdout)")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
     args = parser.parse_args(argv)
-    metrics = seed_summaries(args.runs, ROWS, "table6_ablation")
+    metrics = seed_summaries(args.runs, ROWS, "table6_ablation", paper_tag="seed002")
     if not metrics:
         print("error: no metrics.json of the ablation experiments found", file=sys.stderr)
         return 2

@@ -72,6 +72,20 @@ def test_debug_runs_are_never_rows(tmp_path: Path) -> None:
     assert tables.gather_runs([tmp_path], [("yolov8n", "YOLOv8n")]) == {}
 
 
+def test_a_run_of_another_paper_never_joins_a_row_by_its_model_tag(tmp_path: Path) -> None:
+    # objects_yolov8n_cpu (seed 001's object loops) carries the tag YOLOv8n; Table 6 (seed 002) must not take it.
+    write_run(tmp_path / "objects", "objects_yolov8n_cpu", 100, 1_000, **{"test/map50": 0.39})
+    path = tmp_path / "objects" / "metrics.json"
+    path.write_text(json.dumps({**json.loads(path.read_text()), "tags": ["seed001", "objects", "YOLOv8n", "cpu"]}))
+    write_run(tmp_path / "renamed", "my_yolov8n_variant", 1, 1_000, **{"test/map50": 0.55})
+    renamed = tmp_path / "renamed" / "metrics.json"
+    renamed.write_text(json.dumps({**json.loads(renamed.read_text()), "tags": ["seed002", "table6", "YOLOv8n"]}))
+    rows = tables.gather_runs([tmp_path], [("yolov8n", "YOLOv8n")], paper_tag="seed002")
+    assert rows["yolov8n"].files == [str(renamed)]
+    # Without a paper to check against, the tag alone still names the row (both runs join it).
+    assert tables.gather_runs([tmp_path], [("yolov8n", "YOLOv8n")])["yolov8n"].n == 2
+
+
 def test_spread_notes_name_differences_within_the_spread(tmp_path: Path) -> None:
     # A: 0.50 ± 0.02, B: 0.51 ± 0.02 (overlap), C: 0.70 ± 0.01 (apart from both), D: one seed.
     for row, seeds in {"a": [0.48, 0.50, 0.52], "b": [0.49, 0.51, 0.53], "c": [0.69, 0.70, 0.71], "d": [0.60]}.items():

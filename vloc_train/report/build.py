@@ -157,11 +157,8 @@ def _missing(page: Page, title: str, command: str, why: str = "") -> None:
 
 
 def candidate_files(runs: Sequence[TrainingRun], rows: Sequence[tuple[str, str]], merge_suffix: str, paper_tag: str) -> list[Path]:
-    """The runs a table may pool: named after one of its rows, or tagged with a row label *and* the table's paper.
-
-    ``tables.gather_runs`` also takes a run by its row-label tag alone, so a detector of another paper that
-    carries the model's name (objects_yolov8n_cpu: tags seed001, YOLOv8n) would become the YOLOv8n row.
-    """
+    """The runs a table may pool: named after one of its rows, or tagged with the table's paper
+    (``tables.gather_runs`` then keeps those whose tags also name a row)."""
     names = {name for name, _ in rows}
     kept = []
     for run in runs:
@@ -268,7 +265,7 @@ def build_report(found: Found, inputs: Sequence[Path], stage: str = "test", benc
     contents_at = len(page.blocks)  # the contents list goes here once every section is known
     for spec in TRAINING_TABLES:
         candidates = candidate_files(found.runs, spec.rows, spec.merge_suffix, spec.paper_tag)
-        gathered = tables.gather_runs(candidates, spec.rows, SCRIPT, spec.merge_suffix) if candidates else {}
+        gathered = tables.gather_runs(candidates, spec.rows, SCRIPT, spec.merge_suffix, spec.paper_tag) if candidates else {}
         if not gathered:
             _missing(page, spec.title, spec.command, "No run of its rows (" + ", ".join(name for name, _ in spec.rows) + ").")
             status.append(f"- {spec.title}: **not in these runs**")
@@ -281,7 +278,7 @@ def build_report(found: Found, inputs: Sequence[Path], stage: str = "test", benc
     for suffix in ("_cpu", ""):
         rows = table2.row_names(suffix)
         candidates = candidate_files(found.runs, rows, "", TABLE2_PAPER_TAG)
-        gathered = tables.gather_runs(candidates, rows, SCRIPT, merge_suffix="") if candidates else {}
+        gathered = tables.gather_runs(candidates, rows, SCRIPT, merge_suffix="", paper_tag=TABLE2_PAPER_TAG) if candidates else {}
         if not gathered:
             continue
         any_table2 = True

@@ -34,7 +34,7 @@ def row_names(suffix: str, include_camvid: bool = True) -> list[tuple[str, str]]
 def build_table(outputs: Path, suffix: str, include_camvid: bool = True, runs: list[Path] | None = None) -> str:
     """The table from the runs under ``runs`` (default: ``outputs/segment``)."""
     sources = runs or [path for path in [outputs / "segment"] if path.is_dir()]
-    found = tables.seed_summaries(sources, row_names(suffix, include_camvid), "table2_segmentation", merge_suffix="")
+    found = tables.seed_summaries(sources, row_names(suffix, include_camvid), "table2_segmentation", merge_suffix="", paper_tag="seed003")
     return render_table(found, outputs, suffix, include_camvid)
 
 

@@ -2,7 +2,9 @@
 
 Used by scripts/table1_siamese.py, table2_segmentation.py, table4_baselines.py and table6_ablation.py. A row is an
 experiment name without its ``_cpu`` suffix (``lightv8n`` and ``lightv8n_cpu`` are the same row),
-or, failing that, the row label the experiment puts in its ``tags``.
+or, failing that, the row label the experiment puts in its ``tags`` -- and then, when the table names its
+paper (``paper_tag="seed002"``), only with that paper's tag beside it: ``objects_yolov8n_cpu`` (tags
+``seed001, YOLOv8n``) is a detector of another paper, not Table 6's YOLOv8n row.
 
 A row holds one run per seed (``vloc-train -m experiment=A,B seed=1,2,3``): when a seed ran more than
 once the newest run of it counts, and runs of another config than the row's newest run (a different
@@ -97,23 +99,31 @@ class RowRuns:
         return merged
 
 
-def _row_of(metrics: dict[str, Any], names: dict[str, str], labels: dict[str, str], merge_suffix: str) -> str:
+def _row_of(metrics: dict[str, Any], names: dict[str, str], labels: dict[str, str], merge_suffix: str, paper_tag: str) -> str:
     experiment = str(metrics.get("experiment", ""))
     if _DEBUG_RUN.search(experiment):
         return ""
     name = experiment.removesuffix(merge_suffix) if merge_suffix else experiment
     if name in names:
         return name
-    return next((labels[tag] for tag in metrics.get("tags", []) if tag in labels), "")
+    tags = metrics.get("tags") or []
+    if paper_tag and paper_tag not in tags:
+        return ""
+    return next((labels[tag] for tag in tags if tag in labels), "")
 
 
 def gather_runs(
-    paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables", merge_suffix: str = "_cpu"
+    paths: Sequence[Path],
+    rows: Sequence[tuple[str, str]],
+    script: str = "tables",
+    merge_suffix: str = "_cpu",
+    paper_tag: str = "",
 ) -> dict[str, RowRuns]:
     """Row name -> its runs among ``paths`` (files or folders, searched recursively), one per seed.
 
     ``rows`` are (experiment name, label) pairs; an experiment named row + ``merge_suffix`` counts as the
-    row (pass "" to keep ``_cpu`` runs apart). Each run carries ``_file``, the file it came from.
+    row (pass "" to keep ``_cpu`` runs apart); a run of another name joins a row by its label tag only when
+its tags also hold ``paper_tag`` (when given). Each run carries ``_file``, the file it came from.
     A missing path or a file that is not JSON stops with a message naming it.
     """
     names = dict(rows)
@@ -130,7 +140,7 @@ def gather_runs(
                 metrics = json.loads(file.read_text())
             except json.JSONDecodeError as error:
                 raise SystemExit(f"{script}: error: {file}: not valid JSON ({error})") from None
-            name = _row_of(metrics, names, labels, merge_suffix)
+            name = _row_of(metrics, names, labels, merge_suffix, paper_tag)
             if name:
                 found.setdefault(name, []).append({**metrics, "_file": str(file), "_mtime": file.stat().st_mtime})
     return {name: _one_run_per_seed(name, runs, script) for name, runs in found.items()}
@@ -157,10 +167,14 @@ def _one_run_per_seed(name: str, runs: list[dict[str, Any]], script: str) -> Row
 
 
 def seed_summaries(
-    paths: Sequence[Path], rows: Sequence[tuple[str, str]], script: str = "tables", merge_suffix: str = "_cpu"
+    paths: Sequence[Path],
+    rows: Sequence[tuple[str, str]],
+    script: str = "tables",
+    merge_suffix: str = "_cpu",
+    paper_tag: str = "",
 ) -> dict[str, dict[str, Any]]:
     """Row name -> ``RowRuns.summary()``: the metrics.json shape the table scripts read, pooled over seeds."""
-    return {name: row.summary() for name, row in gather_runs(paths, rows, script, merge_suffix).items()}
+    return {name: row.summary() for name, row in gather_runs(paths, rows, script, merge_suffix, paper_tag).items()}
 
 
 def stat_text(summary: dict[str, Any] | None, key: str, digits: int = 3, scale: float = 1.0, suffix: str = "", missing: str = "-") -> str:
