@@ -1,4 +1,4 @@
-"""The five dataset presets: layouts, exact labels, determinism, and the tooling accepting them.
+"""The dataset presets: layouts, exact labels, determinism, and the tooling accepting them.
 
 Counts are shrunk with monkeypatch so the whole file runs in well under a minute; the
 real ``--size small`` run through the CLI is the slow test at the end.
@@ -104,8 +104,9 @@ def test_markers_labels_match_markers_csv_projected_with_camera_and_pose(tiny, t
     assert vloc_data(["validate", str(out / "dataset.yaml")]) == 0
 
 
-def test_pairs_layout_balance_and_geometry_rules(tiny, tmp_path):
-    out = generate("pairs", tmp_path / "p", seed=0)
+def test_pairs_easy_layout_balance_and_geometry_rules(tiny, tmp_path):
+    """The easy set (the quickstart's) keeps the rules of earlier versions; the hard default: test_synth_pairs_hard.py."""
+    out = generate("pairs_easy", tmp_path / "p", seed=0)
     spec = yaml.safe_load((out / "dataset.yaml").read_text())
     for split, expected in (("train", 8), ("val", 4), ("test", 4)):
         rows = _rows(out / f"{split}.csv")

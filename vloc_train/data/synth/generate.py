@@ -1,4 +1,4 @@
-"""``generate(preset, out, seed, size)``: render one of the five dataset presets into a folder.
+"""``generate(preset, out, seed, size)``: render one of the dataset presets (``PRESETS``) into a folder.
 
 Options that change what is rendered (``structures``: 3-D solids for the segmentation and
 flight presets; ``tilt_deg``: the flight camera's tilt) are off by default, and only a
@@ -27,7 +27,9 @@ from vloc_runtime.subcommands import CommandError
 from vloc_train.data.synth.io import BackgroundWriter
 
 PRESETS: dict[str, str] = {
-    "pairs": "place-recognition pairs CSV at 224x224 (seed 000): positives, hard and easy negatives",
+    "pairs": "place-recognition pairs at 224x224 (seed 000), hard: seasons, weather, shadows, viewpoint and "
+             "altitude change, partial overlap, neighbouring places on the same visit as negatives",
+    "pairs_easy": "the pairs of earlier versions (seed 000): small viewpoint change, another time of day",
     "markers": "UAVLD-like marker detection + keypoints (seed 002): YOLO pose, VOC, camera, markers.csv, poses",
     "segmentation": "semantic masks, depth, object boxes and poses (seed 003)",
     "flight": "loop / figure-8 / S-shape flights (seed 000): learning and localization passes with TUM poses",
@@ -35,6 +37,10 @@ PRESETS: dict[str, str] = {
 }
 SIZES = ("small", "paper")
 GENERATOR_VERSION = 1
+# Presets whose output changed since: their stamp carries this version, so a folder of the
+# earlier version is not taken for the new one (``pairs`` 2: the hard world; its earlier
+# version lives on as ``pairs_easy``).
+PRESET_VERSIONS: dict[str, int] = {"pairs": 2}
 STRUCTURE_PRESETS = ("segmentation", "flight")
 TILT_PRESETS = ("flight",)
 TILT_RANGE_DEG = (10.0, 90.0)
@@ -42,7 +48,7 @@ TILT_RANGE_DEG = (10.0, 90.0)
 
 def generator_stamp(preset: str, seed: int, size: str, options: dict[str, object] | None = None) -> dict[str, object]:
     """What identifies a dataset; ``options`` (non-default render options) only when there are any."""
-    stamp: dict[str, object] = {"preset": preset, "seed": int(seed), "size": size, "version": GENERATOR_VERSION}
+    stamp: dict[str, object] = {"preset": preset, "seed": int(seed), "size": size, "version": PRESET_VERSIONS.get(preset, GENERATOR_VERSION)}
     if options:
         stamp["options"] = dict(options)
     return stamp
@@ -69,7 +75,7 @@ def preset_options(preset: str, structures: bool = False, tilt_deg: float | None
 def generate(preset: str, out: str | os.PathLike, seed: int = 0, size: str = "small", *,
              overwrite: bool = False, progress: Progress | None = None, structures: bool = False,
              tilt_deg: float | None = None) -> Path:
-    """Render ``preset`` ('pairs', 'markers', 'segmentation', 'flight', 'objects') into ``out``; returns ``out``.
+    """Render ``preset`` ('pairs', 'pairs_easy', 'markers', 'segmentation', 'flight', 'objects') into ``out``; returns ``out``.
 
     ``structures=True`` (segmentation, flight) renders the world's 3-D solids; ``tilt_deg``
     (flight) tilts the flight camera (90 = nadir, the default).
