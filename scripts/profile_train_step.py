@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # this checkout's vloc_train, as the training subprocess (cwd REPO) imports it
 
 
 def cpu_model() -> str:

@@ -25,7 +25,8 @@ def test_eval_batches_are_letterboxed_with_boxes_in_original_pixels(toy):
     datamodule = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=0)
     datamodule.setup("fit")
     images, targets, metas = next(iter(datamodule.val_dataloader()))
-    assert images.shape == (3, 3, 128, 128) and images.dtype == torch.float32 and 0 <= images.min() and images.max() <= 1
+    # uint8 pixels, a channels-last view (the module makes the floats)
+    assert images.shape == (3, 3, 128, 128) and images.dtype == torch.uint8 and images.is_contiguous(memory_format=torch.channels_last)
     assert targets.shape[1] == 6 and set(targets[:, 0].long().tolist()) <= {0, 1, 2}
     # 96 x 128 image -> scale 1, 16 px of padding top and bottom
     scale, pad_x, pad_y, height, width = metas[0]["letterbox"]
@@ -35,7 +36,15 @@ def test_eval_batches_are_letterboxed_with_boxes_in_original_pixels(toy):
     np.testing.assert_allclose(first[:, 0] - first[:, 2] / 2, boxes[:, 0], atol=1e-3)
     np.testing.assert_allclose(first[:, 1] - first[:, 3] / 2, boxes[:, 1] + 16, atol=1e-3)
     # the letterbox's padding is grey 114 (pixel rows 0..15)
-    assert torch.allclose(images[0, :, :16], torch.full_like(images[0, :, :16], 114 / 255))
+    assert torch.equal(images[0, :, :16], torch.full_like(images[0, :, :16], 114))
+    module = DetectionModule(num_classes=3, imgsz=128)
+    floats = module.network_input(images)
+    assert floats.dtype == torch.float32 and floats.is_contiguous(memory_format=torch.channels_last)
+    assert torch.equal(floats, images.float() / 255)
+    # the RGB order of the pixels in the file (OpenCV reads BGR)
+    import cv2
+
+    assert torch.equal(images[0, :, 16:-16].permute(1, 2, 0), torch.from_numpy(cv2.imread(metas[0]["path"])[:, :, ::-1].copy()))
 
 
 def test_training_batches_are_augmented_deterministically_and_mosaic_closes(toy):
@@ -140,9 +149,22 @@ def test_ram_cache_gives_the_same_samples(toy):
     cached.setup("fit")
     plain.setup("fit")
     assert all(image is not None for image in cached.datasets["train"].cache)
+    assert plain.datasets["train"].cache == [None] * 8
     for index in (0, 5):
         a, b = cached.datasets["train"][index], plain.datasets["train"][index]
         assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+
+
+def test_ram_cache_stops_at_its_byte_budget(toy):
+    one_image = 96 * 128 * 3  # the toy images are 96 x 128, already imgsz on the long side
+    datamodule = DetectionDataModule(str(toy), imgsz=128, num_workers=0, cache=True, cache_max_bytes=3 * one_image + 1, validate=False)
+    datamodule.setup("fit")
+    dataset = datamodule.datasets["train"]
+    assert [image is not None for image in dataset.cache] == [True] * 3 + [False] * 5
+    plain = DetectionDataModule(str(toy), imgsz=128, num_workers=0, validate=False)
+    plain.setup("fit")
+    for index in (1, 6):  # one cached, one decoded on use
+        assert torch.equal(dataset[index][0], plain.datasets["train"][index][0])
 
 
 # Training samples of the toy set pinned when the augmentation moved from this datamodule into
@@ -179,7 +201,9 @@ def test_training_samples_are_the_pinned_ones(toy):
                 dataset.set_epoch(epoch, mosaic_on)
                 image, targets, meta = dataset[index]
                 assert meta["boxes_xyxy"].dtype == np.float64 and meta["class_ids"].dtype == np.int64
-                assert _digest(image, targets, meta["boxes_xyxy"], meta["class_ids"]) == expected, (name, mosaic_on, epoch, index)
+                # pinned on the float 0-1 images the loader made before it shipped uint8: the same pixels
+                assert image.dtype == torch.uint8
+                assert _digest(image.float() / 255, targets, meta["boxes_xyxy"], meta["class_ids"]) == expected, (name, mosaic_on, epoch, index)
 
 
 def test_training_samples_are_detect_augment_of_the_resized_images(toy):
@@ -202,6 +226,6 @@ def test_training_samples_are_detect_augment_of_the_resized_images(toy):
         dataset.set_epoch(epoch, mosaic_on)
         image, targets, meta = dataset[index]
         out, classes, boxes, _ = augment(index, len(paths), lambda i: (images[i], labels[i]), 128, sample_rng(5, epoch, index), mosaic_on)
-        assert torch.equal(image, torch.from_numpy(out[:, :, ::-1].transpose(2, 0, 1).copy()).float() / 255)
+        assert torch.equal(image, torch.from_numpy(out[:, :, ::-1].transpose(2, 0, 1).copy()))
         assert np.array_equal(meta["boxes_xyxy"], boxes) and np.array_equal(meta["class_ids"], classes)
         assert np.array_equal(targets[:, 0].numpy(), classes.astype(np.float32))

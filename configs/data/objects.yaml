@@ -19,7 +19,10 @@ hsv_s: ${augment.hsv_s}
 hsv_v: ${augment.hsv_v}
 fliplr: ${augment.fliplr}
 flipud: ${augment.flipud}
+# Decoded, resized training images kept in RAM (on in the _cpu experiments): 3 x imgsz^2 x aspect bytes
+# each, 48 MB for markers_small at 320; images past cache_max_bytes are decoded on use.
 cache: false
+cache_max_bytes: 4294967296
 validate: true
 max_images: null
 seed: ${seed}

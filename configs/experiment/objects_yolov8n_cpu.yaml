@@ -14,6 +14,8 @@ seed: 100
 tags: [seed001, objects, "YOLOv8n", cpu]
 
 data:
+  # training images decoded once into RAM (48 MB at 320 for markers_small): no PNG decode per mosaic (docs/training_speed.md)
+  cache: true
   imgsz: 256
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)

@@ -11,6 +11,8 @@ defaults:
 tags: [seed002, table4, "YOLOv6n", cpu]
 
 data:
+  # training images decoded once into RAM (48 MB at 320 for markers_small): no PNG decode per mosaic (docs/training_speed.md)
+  cache: true
   imgsz: 320
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)

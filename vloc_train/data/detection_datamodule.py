@@ -9,8 +9,16 @@ off for the last ``close_mosaic`` epochs, random scale and translation, HSV gain
 from this module's ``mosaic random_scale translate hsv_h hsv_s hsv_v fliplr flipud`` arguments
 and drawn from ``sample_rng(seed, epoch, index)``.
 
-A batch is ``(images (B, 3, S, S) float RGB 0-1, targets (M, 6) [image, cls, cx, cy, w, h]
-normalised to the network input, metas)``; each meta has the image path, its index in the
+With ``cache`` the training images are decoded and resized once, at setup, into RAM (up to
+``cache_max_bytes``; the rest are decoded on use), and the forked loader workers share them: a
+mosaic then costs no PNG decode at all. The cost is ``3 x imgsz x imgsz x (short / long side)``
+bytes per image: 230 KB at 320 for 640 x 480 images, so 48 MB for the 210 training images of
+``markers_small`` and 0.9 GB at 640 for 1,000 images.
+
+A batch is ``(images (B, 3, S, S) uint8 RGB, targets (M, 6) [image, cls, cx, cy, w, h]
+normalised to the network input, metas)``; the images are a channels-last view of (B, S, S, 3)
+pixels, and the module turns them into floats 0-1 (:meth:`vloc_train.lit.detect.DetectionModule.network_input`),
+so the loader moves and collates a quarter of the bytes and no transpose is made. Each meta has the image path, its index in the
 split, its letterbox (to map predictions back to original pixels) and its original-pixel boxes.
 Under DDP the val/test loaders hand each image to exactly one rank
 (:func:`vloc_train.data.distributed.evaluation_sampler`).
@@ -20,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from pathlib import Path
 
 import cv2
@@ -37,6 +46,7 @@ from vloc_train.data.formats.yolo import read_yolo_dataset
 
 log = logging.getLogger(__name__)
 MAX_STRIDE = 32  # the largest stride of every detector here; image sizes must be a multiple
+DEFAULT_CACHE_BYTES = 4 * 1024**3  # the RAM image cache's default budget (data.cache_max_bytes)
 
 
 def round_image_size(imgsz: int, stride: int = MAX_STRIDE) -> int:
@@ -72,6 +82,7 @@ class DetectionDataset(Dataset):
         augment: DetectAugment | None = None,
         cache: bool = False,
         seed: int = 0,
+        cache_max_bytes: int = DEFAULT_CACHE_BYTES,
     ):
         self.images, self.labels, self.imgsz, self.augment = images, labels, imgsz, augment
         self.seed = seed
@@ -79,8 +90,22 @@ class DetectionDataset(Dataset):
         self.state = torch.tensor([1, 0], dtype=torch.int64).share_memory_()
         self.cache: list[np.ndarray | None] = [None] * len(images)
         if cache:
-            for index in range(len(images)):
-                self.cache[index] = self.load_resized(index)[0]
+            self.fill_cache(cache_max_bytes)
+
+    def fill_cache(self, max_bytes: int) -> int:
+        """Decode and resize images into RAM in order until ``max_bytes`` would be passed; returns the bytes held."""
+        started, held = time.perf_counter(), 0
+        for index in range(len(self.images)):
+            image = self.load_resized(index)[0]
+            if held + image.nbytes > max_bytes:
+                log.warning("image cache full at %d of %d images (%.0f MB, data.cache_max_bytes); the rest are decoded on use",
+                            index, len(self.images), held / 1e6)  # fmt: skip
+                break
+            self.cache[index] = image
+            held += image.nbytes
+        cached = sum(image is not None for image in self.cache)
+        log.info("cached %d training images in RAM: %.1f MB in %.1f s", cached, held / 1e6, time.perf_counter() - started)
+        return held
 
     def __len__(self) -> int:
         return len(self.images)
@@ -133,8 +158,9 @@ class DetectionDataset(Dataset):
         return self.to_sample(image, classes, boxes, meta)
 
     def to_sample(self, image_bgr: np.ndarray, classes: np.ndarray, boxes_xyxy: np.ndarray, meta: dict):
+        """(image (3, S, S) uint8 RGB, a view of S x S x 3 pixels; targets (N, 5) cls cx cy w h normalised; meta)."""
         size = self.imgsz
-        tensor = torch.from_numpy(np.ascontiguousarray(image_bgr[:, :, ::-1].transpose(2, 0, 1))).float().div_(255.0)
+        tensor = torch.from_numpy(cv2.cvtColor(image_bgr, cv2.COLOR_BGR2RGB)).permute(2, 0, 1)
         boxes = np.asarray(boxes_xyxy, dtype=np.float64).reshape(-1, 4)
         xywh = np.stack(((boxes[:, 0] + boxes[:, 2]) / 2, (boxes[:, 1] + boxes[:, 3]) / 2, boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]), 1) / size
         targets = torch.from_numpy(np.concatenate((np.asarray(classes, np.float64).reshape(-1, 1), xywh), 1)).float()
@@ -142,7 +168,8 @@ class DetectionDataset(Dataset):
 
 
 def collate_detection(samples):
-    images = torch.stack([sample[0] for sample in samples])
+    """Images stacked as (B, S, S, 3) uint8 pixels, handed on as the channels-last (B, 3, S, S) view of them."""
+    images = torch.stack([sample[0].permute(1, 2, 0) for sample in samples]).permute(0, 3, 1, 2)
     targets = [torch.cat((torch.full((len(t), 1), float(i)), t), 1) for i, (_, t, _) in enumerate(samples)]
     return images, torch.cat(targets) if targets else torch.zeros(0, 6), [sample[2] for sample in samples]
 
@@ -158,7 +185,8 @@ class DetectionDataModule(L.LightningDataModule):
             from configs/augment/detect.yaml).
         close_mosaic: mosaic off for the last N epochs (the module calls :meth:`set_epoch`).
         lighting: probability of DetectAugment's changed-visit look (object-loop sets; default 0 = off).
-        cache: keep resized training images in RAM (shared by forked workers).
+        cache: keep the resized training images in RAM (decoded once at setup; shared by forked workers).
+        cache_max_bytes: the cache's budget; images past it are decoded on use (see the module docstring for sizes).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
         max_images: use only the first N images of each split (quick runs and tests).
         generate_if_missing / generated_dir: render the synthetic world's ``preset`` when the YAML is
@@ -185,6 +213,7 @@ class DetectionDataModule(L.LightningDataModule):
         flipud: float = 0.0,
         lighting: float = 0.0,
         cache: bool = False,
+        cache_max_bytes: int = DEFAULT_CACHE_BYTES,
         validate: bool = True,
         max_images: int | None = None,
         seed: int = 0,
@@ -218,7 +247,8 @@ class DetectionDataModule(L.LightningDataModule):
             mosaic=hp.mosaic, random_scale=hp.random_scale, translate=hp.translate, hsv_h=hp.hsv_h, hsv_s=hp.hsv_s, hsv_v=hp.hsv_v,
             fliplr=hp.fliplr, flipud=hp.flipud, fill=PAD_VALUE, lighting=hp.lighting,
         ) if augment else None  # fmt: skip
-        return DetectionDataset(images, labels, self.imgsz, augment=augmenter, cache=hp.cache and augment, seed=hp.seed)
+        return DetectionDataset(images, labels, self.imgsz, augment=augmenter, cache=hp.cache and augment, seed=hp.seed,
+                                cache_max_bytes=hp.cache_max_bytes)
 
     def renders_synthetic_set(self) -> bool:
         """Whether ``dataset_yaml`` is the synthetic set's own file, the only one ever generated."""

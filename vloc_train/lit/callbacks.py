@@ -14,6 +14,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -43,7 +44,10 @@ class EMA(L.Callback):
     """Exponential moving average of all floating-point weights and buffers.
 
     The effective decay ramps up as ``decay * (1 - exp(-step / warmup_steps))`` so the
-    average is not dominated by the random initialisation early in training.
+    average is not dominated by the random initialisation early in training. Each batch's
+    update is one ``torch._foreach_lerp_`` over lists of the module's tensors and their averages,
+    cached once per epoch (no ``state_dict()`` per step, no kernel per tensor); integer buffers
+    (BatchNorm's batch counters) are copied.
     """
 
     def __init__(self, decay: float = 0.999, warmup_steps: int = 100):
@@ -55,9 +59,12 @@ class EMA(L.Callback):
         self.updates = 0
         self._raw_backup: dict[str, torch.Tensor] | None = None
         self._raw_to_restore: dict[str, torch.Tensor] | None = None
+        # (module tensors, their averages) for the floating-point entries, then for the others.
+        self._floating: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
+        self._integral: tuple[list[torch.Tensor], list[torch.Tensor]] | None = None
 
     def current_decay(self) -> float:
-        return self.decay * (1.0 - float(torch.exp(torch.tensor(-self.updates / self.warmup_steps))))
+        return self.decay * (1.0 - math.exp(-self.updates / self.warmup_steps))
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self._raw_to_restore is not None:
@@ -67,18 +74,32 @@ class EMA(L.Callback):
         if self.average is None:
             self.average = _float_state(pl_module)
         self.average = {name: tensor.to(pl_module.device) for name, tensor in self.average.items()}
+        self._floating = self._integral = None
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._floating = self._integral = None  # re-read the module's tensors (cheap, once an epoch)
+
+    def _cache_tensors(self, pl_module: L.LightningModule) -> None:
+        """The module's tensors (views sharing the parameters' and buffers' storage) beside their averages."""
+        assert self.average is not None
+        current = pl_module.state_dict()
+        floating = [name for name, tensor in current.items() if tensor.dtype.is_floating_point]
+        integral = [name for name, tensor in current.items() if not tensor.dtype.is_floating_point]
+        self._floating = ([current[name] for name in floating], [self.average[name] for name in floating])
+        self._integral = ([current[name] for name in integral], [self.average[name] for name in integral])
 
     @torch.no_grad()
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, outputs: Any, batch: Any, batch_idx: int) -> None:
         assert self.average is not None
+        if self._floating is None or self._integral is None:
+            self._cache_tensors(pl_module)
+        assert self._floating is not None and self._integral is not None
         self.updates += 1
         decay = self.current_decay()
-        for name, tensor in pl_module.state_dict().items():
-            average = self.average[name]
-            if tensor.dtype.is_floating_point:
-                average.mul_(decay).add_(tensor.detach(), alpha=1.0 - decay)
-            else:
-                average.copy_(tensor)
+        # average += (1 - decay) * (current - average), i.e. decay * average + (1 - decay) * current
+        torch._foreach_lerp_(self._floating[1], self._floating[0], 1.0 - decay)
+        if self._integral[0]:
+            torch._foreach_copy_(self._integral[1], self._integral[0])
 
     def _swap_in_average(self, pl_module: L.LightningModule) -> None:
         if self.average is None or self._raw_backup is not None:

@@ -133,15 +133,29 @@ class DetectionModule(VlocModule):
         # Per stage: (sample index, ground truth, predictions) of each image this rank evaluated.
         self._eval_images: dict[str, list[tuple[Any, ImageBoxes, ImageBoxes]]] = {}
         self.results: dict[str, DetectionResult] = {}
+        self._fill_uninitialized_before: bool | None = None  # torch's setting while a stage runs (setup / teardown)
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
-        return self.model(self._layout(images))
+        return self.model(self.network_input(images))
 
-    def _layout(self, images: torch.Tensor) -> torch.Tensor:
-        return images.contiguous(memory_format=torch.channels_last) if self.hparams.channels_last else images
+    def network_input(self, images: torch.Tensor) -> torch.Tensor:
+        """The network's input from a batch: uint8 pixels (what the loaders ship) become floats 0-1 here,
+        on the training device; float images are taken as already 0-1. Channels-last when the model is."""
+        layout = torch.channels_last if self.hparams.channels_last else torch.contiguous_format
+        if images.dtype == torch.uint8:
+            # The loader's batch is a channels-last view of (B, S, S, 3) pixels: the conversion keeps that layout.
+            return images.contiguous(memory_format=layout).to(torch.float32).div_(255.0)
+        return images.contiguous(memory_format=layout)
 
     # ------------------------------------------------------------------ data checks
     def setup(self, stage: str) -> None:
+        # Under deterministic algorithms (the trainer presets' deterministic: true) torch also fills every
+        # new tensor with NaN, so reading memory an op left unwritten shows; that is a debugging aid, not
+        # part of repeatability (same ops, same threads, same bits), and costs ~2,200 fill kernels a YOLOv8n
+        # step. The bit-equal repeat test (tests/test_determinism.py) checks runs still repeat without it.
+        if self._fill_uninitialized_before is None:
+            self._fill_uninitialized_before = torch.utils.deterministic.fill_uninitialized_memory
+            torch.utils.deterministic.fill_uninitialized_memory = False
         datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
         if datamodule is None or not hasattr(datamodule, "num_classes"):
             return
@@ -157,6 +171,11 @@ class DetectionModule(VlocModule):
             # Stored in hparams so checkpoints (and so exports) carry the dataset's names.
             self.class_names = list(datamodule.names)
             self.hparams.class_names = list(datamodule.names)
+
+    def teardown(self, stage: str) -> None:
+        if self._fill_uninitialized_before is not None:
+            torch.utils.deterministic.fill_uninitialized_memory = self._fill_uninitialized_before
+            self._fill_uninitialized_before = None
 
     # ------------------------------------------------------------------ optimisation
     def configure_optimizers(self):
@@ -226,7 +245,7 @@ class DetectionModule(VlocModule):
 
     def training_step(self, batch, batch_index: int) -> torch.Tensor:
         images, targets, _ = batch
-        total, parts = self.criterion(self.model(self._layout(images)), targets)
+        total, parts = self.criterion(self.model(self.network_input(images)), targets)
         size = images.shape[0]
         self.log("train/loss", total / size, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
         self.log_dict({f"train/{name}": part for name, part in zip(self.criterion.part_names, parts)}, on_step=False, on_epoch=True, batch_size=size)
@@ -236,7 +255,7 @@ class DetectionModule(VlocModule):
     def predict_images(self, images: torch.Tensor, conf_threshold: float | None = None) -> list[torch.Tensor]:
         """Decoded, NMS-ed detections per image in network-input pixels: (K, 6) x1 y1 x2 y2 score class."""
         hp = self.hparams
-        decoded = self.model.head.decode(self.model(self._layout(images)))
+        decoded = self.model.head.decode(self.model(self.network_input(images)))
         return postprocess_predictions(
             decoded.float(), hp.val_conf_threshold if conf_threshold is None else conf_threshold, hp.iou_threshold,
             hp.max_detections, hp.soft_nms, hp.soft_nms_sigma,
@@ -244,7 +263,7 @@ class DetectionModule(VlocModule):
 
     def _eval_step(self, stage: str, batch) -> None:
         images, targets, metas = batch
-        raw = self.model(self._layout(images))
+        raw = self.model(self.network_input(images))
         total, _ = self.criterion(raw, targets)
         self.log(f"{stage}/loss", total / images.shape[0], on_epoch=True, batch_size=images.shape[0], sync_dist=True)
         hp = self.hparams
@@ -330,4 +349,4 @@ class DetectionModule(VlocModule):
 
     def tensorboard_samples(self, batch) -> dict[str, torch.Tensor]:
         images = batch[0] if isinstance(batch, list | tuple) else batch
-        return {f"samples/{i}": image.detach().float().cpu() for i, image in enumerate(images[:4])}
+        return {f"samples/{i}": image.detach().cpu() for i, image in enumerate(self.network_input(images[:4]).float())}

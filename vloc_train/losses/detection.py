@@ -153,10 +153,14 @@ class DetectionLoss(nn.Module):
     def forward(self, raw: list[torch.Tensor], targets: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         batch = raw[0].shape[0]
         device, dtype = raw[0].device, raw[0].dtype
-        flat = torch.cat([x.reshape(batch, self.box_channels + self.num_classes, -1) for x in raw], 2)
-        box_logits, class_logits = flat.split((self.box_channels, self.num_classes), 1)
-        box_logits = box_logits.permute(0, 2, 1).contiguous()  # (B, A, 4 * reg_max), or (B, A, 4) distances
-        class_logits = class_logits.permute(0, 2, 1).contiguous()  # (B, A, C)
+        # (B, A, channels) read in the maps' own memory order: a channels-last map (the training layout) is
+        # NHWC memory, so its (B, H*W, channels) is a view and the concatenation a plain copy; an NCHW map
+        # is transposed once. (Concatenating (B, channels, H*W) first, then transposing, copied twice.)
+        channels = self.box_channels + self.num_classes
+        flat = torch.cat([x.permute(0, 2, 3, 1).reshape(batch, -1, channels) for x in raw], 1)
+        box_logits, class_logits = flat.split((self.box_channels, self.num_classes), 2)
+        box_logits = box_logits.contiguous()  # (B, A, 4 * reg_max), or (B, A, 4) distances
+        class_logits = class_logits.contiguous()  # (B, A, C)
 
         image_size = torch.tensor(raw[0].shape[2:], device=device, dtype=dtype) * self.strides[0]  # (h, w)
         anchor_points, anchor_strides = make_anchors([tuple(x.shape[2:]) for x in raw], list(self.strides), device, dtype)
