@@ -8,10 +8,11 @@ import cv2
 import numpy as np
 import pytest
 from vloc_runtime.formats import FormatError
+from vloc_runtime.segmentation import colour_mask
 
 from vloc_train.data.formats.coco import parse_coco_json
 from vloc_train.data.formats.images import decode_image
-from vloc_train.data.formats.masks import colorize_mask, read_mask, read_segmentation_dataset, write_mask
+from vloc_train.data.formats.masks import read_mask, read_segmentation_dataset, write_mask
 from vloc_train.data.formats.voc import VocAnnotation, VocObject, parse_voc_xml, read_voc_xml, write_voc_xml
 
 VOC_TEXT = """<annotation>
@@ -95,7 +96,7 @@ def test_masks_round_trip_and_reject_colour(tmp_path: Path) -> None:
     cv2.imwrite(str(tmp_path / "rgb.png"), np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(FormatError, match="single-channel"):
         read_mask(tmp_path / "rgb.png")
-    colours = colorize_mask(mask, [[255, 0, 0], [0, 255, 0], [0, 0, 255]], ignore_index=3)
+    colours = colour_mask(mask, [[255, 0, 0], [0, 255, 0], [0, 0, 255]], ignore_index=3)
     assert tuple(colours[mask == 0][0]) == (0, 0, 255)  # BGR of red
     assert not colours[mask == 3].any()
 

@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import torch
 from torchmetrics.classification import MulticlassAccuracy, MulticlassJaccardIndex
+from vloc_runtime.segmentation import colour_mask
 
 from vloc_train.cli.metrics import main as metrics_main
-from vloc_train.metrics.segmentation import SegmentationScores, colourise, confusion_matrix, save_overlay_png
+from vloc_train.metrics.segmentation import SegmentationScores, confusion_matrix, save_overlay_png
 
 
 def _random_masks(seed: int, num_classes: int, ignore_index: int, shape=(4, 37, 53)):
@@ -74,7 +75,9 @@ def test_out_of_range_values_are_rejected() -> None:
 def test_colourise_and_overlay_png(tmp_path: Path) -> None:
     mask = np.array([[0, 1], [2, 255]], dtype=np.uint8)
     palette = [(255, 0, 0), (0, 255, 0), (0, 0, 255)]
-    assert colourise(mask, palette).tolist() == [[[255, 0, 0], [0, 255, 0]], [[0, 0, 255], [0, 0, 0]]]
+    assert colour_mask(mask, palette).tolist() == [[[0, 0, 255], [0, 255, 0]], [[255, 0, 0], [0, 0, 0]]]  # BGR
+    wide = np.array([[300, 2]], dtype=np.uint16)  # uint16 masks keep ids above 255
+    assert colour_mask(wide, [(1, 2, 3)] * 301, ignore_index=None).tolist() == [[[3, 2, 1], [3, 2, 1]]]
     image = np.full((2, 2, 3), 100, np.uint8)
     path = save_overlay_png(tmp_path / "o.png", image, mask, palette, target=mask)
     written = cv2.imread(str(path))

@@ -11,6 +11,7 @@ image at the original resolution, its colour rendering, and boxes after Gaussian
 from __future__ import annotations
 
 import colorsys
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,14 +44,21 @@ def default_palette(count: int) -> list[list[int]]:
     return colours
 
 
-def colour_mask(class_ids: np.ndarray, palette: list[list[int]], ignore_index: int | None = 255) -> np.ndarray:
-    """BGR uint8 rendering of a class-id image with the model's RGB palette; unknown ids black."""
-    lookup = np.zeros((256, 3), dtype=np.uint8)
-    for index, (red, green, blue) in enumerate(palette[:256]):
+def colour_mask(class_ids: np.ndarray, palette: Sequence[Sequence[int]], ignore_index: int | None = 255) -> np.ndarray:
+    """BGR uint8 rendering of a class-id image with an RGB palette; ignored and unknown ids black.
+
+    The project's one mask colouriser. uint16 masks keep every id; other integer types are clipped to 0-255.
+    """
+    class_ids = np.asarray(class_ids)
+    size = 65536 if class_ids.dtype == np.uint16 else 256
+    lookup = np.zeros((size, 3), dtype=np.uint8)
+    for index, (red, green, blue) in enumerate(palette[:size]):
         lookup[index] = (blue, green, red)
-    if ignore_index is not None and 0 <= ignore_index < 256:
+    if ignore_index is not None and 0 <= ignore_index < size:
         lookup[ignore_index] = 0
-    return lookup[np.clip(class_ids, 0, 255).astype(np.uint8)]
+    if class_ids.dtype not in (np.uint8, np.uint16):
+        class_ids = np.clip(class_ids, 0, size - 1).astype(np.uint8)
+    return lookup[class_ids]
 
 
 def postprocess_detections(raw: np.ndarray, scale_xy: tuple[float, float], conf_threshold: float = 0.25,

@@ -14,10 +14,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 from vloc_runtime.formats import atomic_write_bytes
-from vloc_runtime.segmentation import default_palette
+from vloc_runtime.segmentation import colour_mask, default_palette
 
 from vloc_train.data.formats.images import decode_image, encode_png
-from vloc_train.data.formats.masks import colorize_mask
 from vloc_train.data.samples import Collection, DetectionSample, MaskSample, PairSample, load_collections
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -108,7 +107,7 @@ def draw_mask(sample: MaskSample, collection: Collection, size: tuple[int, int])
     mask, problem = decode_image(sample.mask, cv2.IMREAD_UNCHANGED)
     if problem is None and mask.ndim == 2:
         palette = collection.palette or default_palette(len(collection.names))
-        colours = colorize_mask(mask, palette, collection.ignore_index)
+        colours = colour_mask(mask, palette, collection.ignore_index)
         if collection.ignore_index is not None:
             colours[mask == collection.ignore_index] = (64, 64, 64)  # grey: no class
         right, _, _ = _fit(colours, half)

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from vloc_runtime.formats import atomic_write_bytes
+from vloc_runtime.segmentation import colour_mask
 
 
 def _as_numpy(array) -> np.ndarray:
@@ -95,20 +96,10 @@ class SegmentationScores:
         return scores_from_confusion(self.confusion, self.ignore_index, self.class_names)
 
 
-def colourise(mask: np.ndarray, palette: Sequence[Sequence[int]], ignore_index: int | None = 255) -> np.ndarray:
-    """RGB image of a class-id mask; ignored and unknown ids are black."""
-    lookup = np.zeros((256, 3), dtype=np.uint8)
-    for index, colour in enumerate(palette[:256]):
-        lookup[index] = colour
-    if ignore_index is not None and 0 <= ignore_index < 256:
-        lookup[ignore_index] = 0
-    return lookup[np.asarray(mask, dtype=np.uint8)]
-
-
 def overlay(image_bgr: np.ndarray, mask: np.ndarray, palette: Sequence[Sequence[int]], alpha: float = 0.5,
             ignore_index: int | None = 255) -> np.ndarray:
     """The image blended with the colourised mask (BGR, uint8)."""
-    colour_bgr = colourise(mask, palette, ignore_index)[..., ::-1]
+    colour_bgr = colour_mask(mask, palette, ignore_index)
     if colour_bgr.shape[:2] != image_bgr.shape[:2]:
         raise ValueError(f"mask is {mask.shape[1]}x{mask.shape[0]} but image is {image_bgr.shape[1]}x{image_bgr.shape[0]}")
     return cv2.addWeighted(image_bgr, 1.0 - alpha, np.ascontiguousarray(colour_bgr), alpha, 0.0)

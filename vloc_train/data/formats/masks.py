@@ -167,18 +167,6 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
     atomic_write_bytes(path, encode_png(mask.astype(dtype)))
 
 
-def colorize_mask(
-    mask: np.ndarray, palette: Sequence[Sequence[int]], ignore_index: int | None = None
-) -> np.ndarray:
-    """(H, W, 3) BGR picture of a class-id mask; ignored and unknown ids are black."""
-    lut = np.zeros((65536 if mask.dtype == np.uint16 else 256, 3), dtype=np.uint8)
-    for index, (r, g, b) in enumerate(palette[: len(lut)]):
-        lut[index] = (b, g, r)
-    if ignore_index is not None and ignore_index < len(lut):
-        lut[ignore_index] = 0
-    return lut[mask]
-
-
 def write_segmentation_dataset_yaml(
     path: str | os.PathLike,
     names: Sequence[str],
