@@ -116,3 +116,29 @@ def test_submitit_local_sweep_runs_each_job_as_a_submitit_job(tmp_path: Path) ->
     assert len(submitted) == 2, sorted(jobs[0].parent.glob(".submitit/**/*"))
     logs = sorted(jobs[0].parent.glob(".submitit/*/*_log.err"))
     assert len(logs) == 2
+
+
+def _compose_sweep_primary(overrides: list[str]) -> None:
+    """Hydra's own check of a sweep's overrides against the primary config (before any job composes)."""
+    from hydra.types import RunMode
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        loader = GlobalHydra.instance().config_loader()
+        loader.load_configuration(config_name="train", overrides=overrides, run_mode=RunMode.MULTIRUN)
+
+
+def test_a_sweep_over_experiments_takes_plain_overrides_of_the_groups_they_choose() -> None:
+    from hydra.errors import ConfigCompositionException
+
+    from vloc_train.run.spine import sweep_overrides
+
+    argv = ["-m", "experiment=yolov8n_cpu,lightv8n_cpu", "data.num_workers=0", "trainer.max_epochs=1", "seed=1,2"]
+    with pytest.raises(ConfigCompositionException, match="data.num_workers"):
+        _compose_sweep_primary(argv[1:])  # what Hydra does with the override as typed
+    rewritten = sweep_overrides(argv)
+    assert rewritten == ["-m", "experiment=yolov8n_cpu,lightv8n_cpu", "++data.num_workers=0", "trainer.max_epochs=1", "seed=1,2"]
+    _compose_sweep_primary(rewritten[1:])
+    # A single run, or a sweep that does not swap experiments, is passed through untouched.
+    assert sweep_overrides(["experiment=yolov8n_cpu", "data.num_workers=0"]) == ["experiment=yolov8n_cpu", "data.num_workers=0"]
+    assert sweep_overrides(["-m", "experiment=yolov8n_cpu", "seed=1,2", "data.num_workers=0"])[3] == "data.num_workers=0"

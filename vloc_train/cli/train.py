@@ -93,7 +93,7 @@ def hydra_main(cfg: DictConfig) -> float | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = spine.resume_overrides(spine.hydra_argv(argv))
+    argv = spine.sweep_overrides(spine.resume_overrides(spine.hydra_argv(argv)))
     sys.argv = [sys.argv[0], *argv]
     return errors.run_cli("vloc-train", hydra_main, argv, spine.CONFIG_DIR, CHOICE_GROUPS)
 

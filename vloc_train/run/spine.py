@@ -253,6 +253,38 @@ def resume_overrides(argv: list[str]) -> list[str]:
     return [*previous, *user, f"ckpt_path={checkpoint}", f"hydra.run.dir={run_dir}"]
 
 
+def _groups_without_default(config_name: str) -> set[str]:
+    """Config groups the primary config leaves null (``model: null``): an experiment chooses them."""
+    defaults = OmegaConf.load(CONFIG_DIR / f"{config_name}.yaml").get("defaults") or []
+    return {key for entry in defaults if isinstance(entry, DictConfig) for key, value in entry.items() if value is None}
+
+
+def sweep_overrides(argv: list[str], config_name: str = "train") -> list[str]:
+    """In a ``-m`` sweep over ``experiment=A,B``, ``data.num_workers=0`` becomes ``++data.num_workers=0``.
+
+    Hydra checks a sweep's overrides once against the primary config before any job composes it,
+    and there the groups an experiment chooses (data, model) are still null, so a plain override
+    of one of their keys fails ("Key 'data' is not in struct") although every job has the key.
+    ``++`` (set, adding if absent) passes that check and means the same in each job; a misspelt key
+    still fails there, when the group's ``_target_`` is instantiated with it.
+    """
+    if "-m" not in argv and "--multirun" not in argv:
+        return argv
+    swept_experiment = any(arg.startswith("experiment=") and "," in arg for arg in argv)
+    if not swept_experiment:
+        return argv
+    groups = _groups_without_default(config_name)
+    rewritten = []
+    for arg in argv:
+        key, sep, _ = arg.partition("=")
+        if sep and not key.startswith(("+", "~")) and "." in key and key.split(".", 1)[0] in groups:
+            print(f"note: {arg} is passed to each job as ++{arg} (the swept experiment chooses {key.split('.', 1)[0]})",
+                  file=sys.stderr)
+            arg = f"++{arg}"
+        rewritten.append(arg)
+    return rewritten
+
+
 def hydra_argv(argv: list[str] | None) -> list[str]:
     return list(sys.argv[1:] if argv is None else argv)
 
