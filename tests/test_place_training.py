@@ -27,7 +27,7 @@ from vloc_train.data.places_datamodule import PlaceDataModule
 from vloc_train.lit.siamese import SiameseModule
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
-RECIPES = ("siamese_nordland_triplet_cpu", "siamese_nordland_ms_cpu", "siamese_mixed_cpu", "siamese_synthetic_triplet_cpu")
+RECIPES = ("siamese_nordland_triplet_cpu", "siamese_nordland_ms_cpu", "siamese_mixed_cpu", "siamese_synthetic_ms_cpu")
 QUIET = dict(perspective_p=0.0, jitter_p=0.0, gamma_p=0.0, grey_p=0.0, blur_p=0.0, motion_blur_p=0.0, noise_p=0.0)
 
 
