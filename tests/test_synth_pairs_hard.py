@@ -246,3 +246,15 @@ def test_a_visit_look_changes_the_image_where_it_says():
         VisitLook(season="monsoon")
     with pytest.raises(ValueError, match="snow_cover"):
         VisitLook(snow_cover=1.5)
+
+
+def test_data_configs_render_each_difficulty_into_its_own_folder():
+    from hydra import compose, initialize_config_dir
+
+    from vloc_train.run.spine import CONFIG_DIR
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        for data, preset, folder in (("pairs", "pairs", "pairs_small"), ("pairs_easy", "pairs_easy", "pairs_easy_small")):
+            cfg = compose("train", overrides=["task=siamese", "model=siamese_yolov5", f"data={data}", "paths.root_dir=/r"])
+            assert cfg.data.preset == preset and pairs.PRESET_DIFFICULTY[preset] in pairs.DIFFICULTIES
+            assert cfg.data.data_dir == cfg.data.generated_dir == f"/r/datasets/{folder}"
