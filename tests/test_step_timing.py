@@ -41,6 +41,8 @@ def test_phases_tile_every_step_and_the_hooks_are_removed(fitted):
     assert report["timed_steps"] == 5  # 8 steps, minus 1 warmup, minus 2 profiled
     assert report["images_per_s"] > 0 and [epoch["images"] for epoch in report["epochs"]] == [8, 8]
     assert report["phases"]["step"]["median_ms"] > 0
+    # what the steps ran under: the module drops the NaN fill of new tensors while it trains
+    assert report["torch_threads"] >= 1 and report["fill_uninitialized_memory"] is False
     # the module is left as it was: no hooks on the criterion, no wrapper on its methods
     assert not module.criterion._forward_hooks and not module.criterion._forward_pre_hooks
     assert "configure_gradient_clipping" not in vars(module)

@@ -170,6 +170,11 @@ class StepTimer(L.Callback):
             self._add("optimiser", self._marks.pop("optimiser"), self._now())
         self._end_range()
 
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # After every setup and on_fit_start (the module may set torch flags there): what the steps run under.
+        self.flags = {"torch_threads": torch.get_num_threads(), "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
+                      "fill_uninitialized_memory": bool(torch.utils.deterministic.fill_uninitialized_memory)}  # fmt: skip
+
     # ------------------------------------------------------------------ the step's hooks
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         now = self._now()
