@@ -21,12 +21,10 @@ data:
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
   close_mosaic: 4
-  # The later visits' light: 40 % of the samples get a changed visit's look (overcast/evening/dusk camera
-  # condition + clear/haze/rain, the preset's own functions; DetectAugment step 3b). The objects are not chiral
-  # and the views look down, so both flips are valid (the detect augment group's 0 is for the chiral markers).
-  lighting: 0.4
-  fliplr: 0.5
-  flipud: 0.5
+  # data.lighting=0.4 data.fliplr=0.5 data.flipud=0.5 (40 % of the samples in a changed visit's look, DetectAugment
+  # step 3b, and both flips) was measured at these 16 epochs: val mAP50 0.285 against 0.324 without (test 0.318 vs
+  # 0.391; changed-light recall up, noon recall down; docs/object_loops.md), so chosen on val: off.
+  lighting: 0.0
   generate_size: small
   dataset_yaml: ${paths.data_dir}/objects_small/dataset.yaml
 
