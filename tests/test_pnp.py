@@ -604,3 +604,24 @@ def test_min_markers_refuses_a_pose_from_one_square() -> None:
         project_observations(POSES[1], ids=[0, 2])
     )
     assert estimate.status == STATUS_OK and estimate.markers_used == [0, 2]
+
+
+def test_a_lone_square_whose_two_ippe_poses_fit_alike_gives_no_pose() -> None:
+    """A small marker seen head-on from 8 m: IPPE's two poses reproject within a fraction of a pixel, metres apart."""
+    camera = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    marker = Marker(0, 0.0, 0.0, 0.0, 0.4, 0.0)
+    positioner = MarkerPositioner(camera, {0: marker}, "label-corners")
+    head_on = look_at(np.array([0.05, -0.05, 8.0]), np.array([0.05, -0.04, 0.0]))
+    rvec, tvec = camera_to_world_to_rvec_tvec(head_on)
+    keypoints, _ = cv2.projectPoints(marker.keypoints_world(), rvec, tvec, camera.camera_matrix, None)
+    noisy = keypoints.reshape(5, 2) + np.random.default_rng(0).normal(0, 0.2, (5, 2))
+    box = np.r_[noisy.min(axis=0), noisy.max(axis=0)]
+    assert positioner._flip_ambiguous(marker.keypoints_world(), noisy)
+    assert not positioner.estimate([MarkerObservation(0, box, 1.0, noisy)]).ok
+    # The same marker seen obliquely from 2 m: one pose fits, the other does not.
+    oblique = look_at(np.array([0.5, -1.2, 1.8]), np.array([0.0, 0.0, 0.0]))
+    rvec, tvec = camera_to_world_to_rvec_tvec(oblique)
+    keypoints, _ = cv2.projectPoints(marker.keypoints_world(), rvec, tvec, camera.camera_matrix, None)
+    keypoints = keypoints.reshape(5, 2)
+    estimate = positioner.estimate([MarkerObservation(0, np.r_[keypoints.min(0), keypoints.max(0)], 1.0, keypoints)])
+    assert estimate.ok and np.linalg.norm(estimate.position - oblique[:3, 3]) < 1e-4

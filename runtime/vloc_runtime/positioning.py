@@ -210,6 +210,8 @@ class MarkerPositioner:
         if min_markers < 1:
             raise InputError(f"min_markers {min_markers}: expected at least 1")
         self.min_markers = min_markers
+        # One square's two IPPE poses closer than this (px RMS) are a coin toss: no pose from it alone.
+        self.ambiguity_px = 0.5
         self._matrix = np.asarray(camera.camera_matrix, dtype=np.float64)
         self._distortion = np.asarray(camera.distortion_coefficients, dtype=np.float64).reshape(-1, 1)
 
@@ -310,6 +312,30 @@ class MarkerPositioner:
                 object_points, image_points, self._matrix, self._distortion, rvec, tvec, _LM_CRITERIA
             )
         return rvec.reshape(3), tvec.reshape(3), f"{flag_name}+LM" if refine else flag_name
+
+    def _flip_ambiguous(self, object_points: np.ndarray, image_points: np.ndarray) -> bool:
+        """True when both IPPE poses of one planar square fit its points alike (and both are physically valid).
+
+        A small square, or one seen nearly head-on, has two poses that reproject its corners to
+        within a fraction of a pixel of each other, metres apart in camera position; the
+        better-fitting one is then a coin toss. "Alike": the second RMS within twice the first,
+        or under ``ambiguity_px`` (0.5 px, the size of corner noise).
+        """
+        try:
+            count, rvecs, tvecs, errors = cv2.solvePnPGeneric(
+                object_points, image_points, self._matrix, self._distortion, flags=cv2.SOLVEPNP_IPPE
+            )
+        except cv2.error:
+            return False
+        valid = [
+            float(np.asarray(errors).reshape(-1)[k])
+            for k in range(count)
+            if self._physically_valid(object_points, rvecs[k].reshape(3, 1), tvecs[k].reshape(3, 1))
+        ]
+        if len(valid) < 2:
+            return False
+        best, second = sorted(valid)[:2]
+        return second <= max(2.0 * best, self.ambiguity_px)
 
     def _physically_valid(self, object_points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray) -> bool:
         rotation, _ = cv2.Rodrigues(rvec)
@@ -591,6 +617,8 @@ class MarkerPositioner:
                 continue
             if count == 1 and not points[int(np.argmax(members))].corners_ordered:
                 continue  # one square whose first corner is unknown: 4 poses fit it equally well
+            if count == 1 and self._flip_ambiguous(world[mask], image[mask]):
+                continue  # one square whose two IPPE poses fit alike (small, or seen head-on)
             # More markers first; then more markers whose corner order was read (bits, labels), not guessed.
             ordered = sum(points[k].corners_ordered for k in np.nonzero(members)[0])
             rms = self._reprojection_rms(world[mask], image[mask], solved[0], solved[1])
