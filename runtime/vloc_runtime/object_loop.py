@@ -205,7 +205,7 @@ def fit_homographies(source: np.ndarray, target: np.ndarray, iterations: int = 5
     rows_y = np.concatenate([zeros, homogeneous, -xt[..., 1:] * homogeneous], axis=-1)
     design = np.concatenate([rows_x, rows_y], axis=1)  # (K, 2P, 9)
     # The smallest eigenvector of the normal matrix (OpenCV's kernel does the same; the points are normalised).
-    eigenvalues, eigenvectors = np.linalg.eigh(np.einsum("kpi,kpj->kij", design, design))
+    eigenvalues, eigenvectors = np.linalg.eigh(design.transpose(0, 2, 1) @ design)
     normalised = eigenvectors[:, :, 0].reshape(count, 3, 3)
     matrices = np.linalg.inv(tt) @ normalised @ ts
     # 8 unknowns need 8 independent equations: a rank-deficient design (collinear points) pins nothing.
@@ -231,9 +231,10 @@ def fit_homographies(source: np.ndarray, target: np.ndarray, iterations: int = 5
         jacobian[:, points:, 3], jacobian[:, points:, 4], jacobian[:, points:, 5] = x / w, y / w, 1.0 / w
         jacobian[:, :points, 6], jacobian[:, :points, 7] = -x * u / w, -y * u / w
         jacobian[:, points:, 6], jacobian[:, points:, 7] = -x * v / w, -y * v / w
-        normal = np.einsum("kpi,kpj->kij", jacobian, jacobian)
-        gradient = np.einsum("kpi,kp->ki", jacobian, r)
-        diagonal = np.einsum("kii->ki", normal)
+        transposed = jacobian.transpose(0, 2, 1)
+        normal = transposed @ jacobian
+        gradient = (transposed @ r[..., None])[..., 0]
+        diagonal = np.diagonal(normal, axis1=1, axis2=2)
         system = normal + (damping[:, None] * (diagonal + 1e-12))[..., None] * np.eye(8)
         step = np.linalg.solve(system[ok], -gradient[ok][..., None])[..., 0] if ok.any() else np.zeros((0, 8))
         trial = h.copy()
@@ -419,6 +420,12 @@ def _pairing_count(rows: int, columns: int) -> int:
     return count
 
 
+def _pairing_totals(block: np.ndarray) -> np.ndarray:
+    """(K, pairings): each pairing's sum over a (K, n, m) block."""
+    _, rows, columns = block.shape
+    return block.reshape(len(block), -1) @ _pairings(rows, columns).reshape(-1, rows * columns).T
+
+
 def _block_optimum(block: np.ndarray, maximize: bool) -> tuple[np.ndarray, np.ndarray | None]:
     """Optimal pairing value per key frame of a (K, n, m) block, and the pairing index (None for 1 x m / n x 1).
 
@@ -429,7 +436,7 @@ def _block_optimum(block: np.ndarray, maximize: bool) -> tuple[np.ndarray, np.nd
     if rows == 1 or columns == 1:
         flat = block.reshape(len(block), -1)
         return (flat.max(axis=1) if maximize else flat.min(axis=1)), None
-    totals = np.einsum("knm,pnm->kp", block, _pairings(rows, columns))
+    totals = _pairing_totals(block)
     choice = totals.argmax(axis=1) if maximize else totals.argmin(axis=1)
     return totals[np.arange(len(block)), choice], choice
 
@@ -440,7 +447,7 @@ def _unique_optimum(block: np.ndarray, maximize: bool) -> np.ndarray:
     if rows == 1 or columns == 1:
         totals = block.reshape(len(block), -1)
     else:
-        totals = np.einsum("knm,pnm->kp", block, _pairings(rows, columns))
+        totals = _pairing_totals(block)
     if totals.shape[1] < 2:
         return np.ones(len(block), dtype=bool)
     ordered = np.sort(totals, axis=1)
@@ -613,7 +620,9 @@ def _group_transforms(group: _SignatureGroup, query_sorted: np.ndarray,
 def _warp_boxes(boxes: np.ndarray, matrices: np.ndarray) -> np.ndarray:
     """(K, N, 4) boxes through (K, 3, 3) transforms: the bounding box of each box's warped corners."""
     corners = np.stack([boxes[..., [0, 1]], boxes[..., [2, 1]], boxes[..., [2, 3]], boxes[..., [0, 3]]], axis=2)
-    homogeneous = np.einsum("kij,knpj->knpi", matrices[:, :, :2], corners) + matrices[:, None, None, :, 2]
+    count, boxes_per_frame = corners.shape[:2]
+    homogeneous = (corners.reshape(count, -1, 2) @ matrices[:, :, :2].transpose(0, 2, 1)).reshape(
+        count, boxes_per_frame, 4, 3) + matrices[:, None, None, :, 2]
     w = homogeneous[..., 2:3]
     # cv2.perspectiveTransform's rule: a point at infinity maps to (0, 0)
     scale = np.where(np.abs(w) > np.finfo(np.float64).eps, 1.0 / np.where(w == 0, 1.0, w), 0.0)
