@@ -3,7 +3,7 @@
 # is the synthetic set's own folder (generated_dir, datasets/<preset>_<size>): a folder you name
 # (data.data_dir=...) is never rendered into, a missing one is an error.
 # preset pairs = the hard world (seasons, weather, shadows, viewpoint/altitude change, partial
-# overlap, neighbouring places on the same visit as negatives; raw pixels ROC AUC 0.65 on its test
+# overlap, neighbouring places on the same visit as negatives; raw pixels ROC AUC 0.59 on its test
 # split); data=pairs_easy is the easier set of earlier versions. Both: docs/synthetic_world.md.
 _target_: vloc_train.data.pairs_datamodule.PairDataModule
 data_dir: ${paths.data_dir}/pairs_small

@@ -135,7 +135,7 @@ EASY = PairsDifficulty(
     test_region_fraction=TEST_REGION_FRACTION)
 HARD = PairsDifficulty(
     name="hard", rule="footprint", altitude_range_m=(6.0, 12.0), tilt_range_deg=(80.0, 90.0),
-    positive_max_yaw_deg=60.0, positive_altitude_ratio=1.35, positive_altitude_change_m=0.0, positive_tilt_change_deg=6.0,
+    positive_max_yaw_deg=90.0, positive_altitude_ratio=1.35, positive_altitude_change_m=0.0, positive_tilt_change_deg=6.0,
     positive_min_iou=0.4, positive_max_offset_m=4.0, positive_radius_m=0.0,
     same_visit_positive_fraction=0.5, hard_negative_fraction=0.5, hard_negative_max_iou=0.1,
     hard_negative_distance_footprints=(0.8, 1.5), hard_negative_distance_m=(0.0, 0.0),
