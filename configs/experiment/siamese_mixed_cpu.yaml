@@ -13,3 +13,7 @@ tags: [nordland, synthetic, real, cpu, metric_learning, mixed]
 data:
   # One epoch = as many batches as a pass over Nordland's 2500 training places.
   batches_per_epoch: 78
+
+# The measured run (docs/siamese.md) used 12 epochs.
+trainer:
+  max_epochs: 12
