@@ -102,7 +102,7 @@ def test_configs_generate_only_their_own_synthetic_folder() -> None:
             cfg = compose("train", overrides=[f"experiment={experiment}", "paths.root_dir=/r"], return_hydra_config=False)
             assert cfg.data.generated_dir == cfg.data.data_dir, experiment
         cfg = compose("train", overrides=["experiment=quickstart", "paths.root_dir=/r", "data.data_dir=/elsewhere"])
-        assert cfg.data.generated_dir == "/r/datasets/pairs_small" != cfg.data.data_dir
+        assert cfg.data.generated_dir == "/r/datasets/pairs_easy_small" != cfg.data.data_dir
 
 
 def test_test_stage_uses_the_threshold_chosen_on_validation(tmp_path: Path, pairs_dir: Path) -> None:

@@ -1,12 +1,13 @@
 # @package _global_
 # The five-minute tour: synthetic pairs -> Siamese YOLOv5 -> test -> ONNX -> runtime loop queries.
 #   vloc-train experiment=quickstart
-# Renders datasets/pairs_small (and a short flight) on first use. Small images and few epochs
+# Renders datasets/pairs_easy_small (the easy preset: it checks that training works in minutes; data=pairs
+# is the hard default world, docs/synthetic_world.md) and a short flight on first use. Small images and few epochs
 # keep it within ~10 minutes on 2 CPU cores; siamese_yolov5 is the paper-faithful version.
 defaults:
   - override /task: siamese
   - override /model: siamese_yolov5
-  - override /data: pairs
+  - override /data: pairs_easy
 
 experiment_name: quickstart
 seed: 0
@@ -16,7 +17,7 @@ tags: [quickstart]
 # 11 pairs per batch, SGD with momentum at lr 0.003, contrastive margin 5 (margin 1 lets the
 # 1000-d sigmoid embeddings collapse), fast BatchNorm statistics for a short run.
 data:
-  data_dir: ${paths.data_dir}/pairs_small
+  data_dir: ${paths.data_dir}/pairs_easy_small
   image_size: 64
   batch_size: 11
   eval_batch_size: 64
