@@ -205,3 +205,15 @@ def test_pair_augment_crops_follow_the_frames_aspect() -> None:
     assert np.array_equal(augment(ramp), ramp)
     spans = [np.ptp(PairAugment(size=(32, 64), blur_p=0.0, jitter_p=0.0, seed=s)(ramp)[16].astype(int)) for s in range(5)]
     assert min(spans) > 0.75 * 252  # a crop of >= 70 % of the area spans most of the ramp
+
+
+def test_place_augment_takes_the_pair_datamodules_square_size() -> None:
+    # data=pairs gives image_size 224 (one int): the synthetic place recipes hand it straight to the augmentation.
+    from vloc_train.data.place_augment import PlaceAugment
+
+    augment = PlaceAugment(size=48, seed=0)
+    assert augment.size == (48, 48)
+    out = augment(np.full((60, 80, 3), 128, np.uint8))
+    assert out.shape[:2] == (48, 48)
+    with pytest.raises(ValueError, match="one int or \\[height, width\\]"):
+        PlaceAugment(size=[48])

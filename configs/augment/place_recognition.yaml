@@ -6,7 +6,8 @@
 # The place datamodules (configs/data/places_*.yaml) take it as data.augmentation: ${augment};
 # override one value with augment.noise_p=0.0, or switch it off with data.augment=false.
 _target_: vloc_train.data.place_augment.PlaceAugment
-size: ${data.image_size}
+# The data config's input size; 224 (data=pairs' size) when the group is composed without one.
+size: ${oc.select:data.image_size,224}
 crop_scale: [0.6, 1.0]
 # Multiplies the source's width/height: 1.0 keeps the frame's own aspect.
 crop_ratio: [0.85, 1.15]

@@ -60,7 +60,7 @@ class PlaceAugment:
     """Per-image augmentation for place-recognition training (see the module docstring).
 
     Args:
-        size: output [height, width] (the network input).
+        size: output [height, width] (the network input), or one int for a square one.
         crop_scale: area fraction of the crop.
         crop_ratio: crop aspect ratio as a multiple of the source image's width/height.
         perspective_p / perspective_scale: probability and corner-shift range (fraction of the side).
@@ -76,7 +76,7 @@ class PlaceAugment:
 
     def __init__(
         self,
-        size: Sequence[int] = (224, 224),
+        size: Sequence[int] | int = (224, 224),
         crop_scale: Sequence[float] = (0.6, 1.0),
         crop_ratio: Sequence[float] = (0.85, 1.15),
         perspective_p: float = 0.5,
@@ -97,8 +97,10 @@ class PlaceAugment:
         noise_std: Sequence[float] = (0.01, 0.04),
         seed: int | None = None,
     ) -> None:
+        # One int is a square input, as the pair datamodules' image_size (data=pairs says 224).
+        size = [size, size] if isinstance(size, int) else list(size)
         if len(size) != 2 or min(int(s) for s in size) < 8:
-            raise ValueError(f"size must be [height, width] of at least 8 px, got {size}")
+            raise ValueError(f"size must be one int or [height, width] of at least 8 px, got {size}")
         self.size = (int(size[0]), int(size[1]))
         self.crop_scale = _range(crop_scale, "crop_scale")
         self.crop_ratio = _range(crop_ratio, "crop_ratio")
