@@ -89,6 +89,7 @@ class DetectionDataset(Dataset):
         # Shared with the worker processes (forked after it is created): 1 = mosaic on, and the epoch for seeding.
         self.state = torch.tensor([1, 0], dtype=torch.int64).share_memory_()
         self.cache: list[np.ndarray | None] = [None] * len(images)
+        self._worker_threads_set = False
         if cache:
             self.fill_cache(cache_max_bytes)
 
@@ -141,6 +142,12 @@ class DetectionDataset(Dataset):
         return self.load_resized(index)[0], self.labels[index]
 
     def __getitem__(self, index: int):
+        if not self._worker_threads_set:
+            # In a loader worker, OpenCV's own thread pool (one thread per core) would compete with the
+            # training process's torch threads for the same cores; one sample is a few ms of work anyway.
+            if torch.utils.data.get_worker_info() is not None:
+                cv2.setNumThreads(0)
+            self._worker_threads_set = True
         size = self.imgsz
         if self.augment is None:
             image = read_bgr(self.images[index])
