@@ -56,6 +56,10 @@ import ultralytics
 import ultralytics.data.utils as data_utils
 import ultralytics.utils.torch_utils as torch_utils
 from ultralytics.models.yolo.detect import DetectionTrainer
+from ultralytics.utils import SETTINGS
+
+# No logging integrations (MLflow, ClearML, ... when importable), no analytics: a bare trainer, like vloc's run with a CSV logger.
+SETTINGS.update({key: False for key in ("sync", "clearml", "comet", "dvc", "mlflow", "raytune", "tensorboard", "wandb") if key in SETTINGS})
 
 data_utils.check_font = lambda *args, **kwargs: None  # it would download Arial.ttf
 torch_utils.NUM_THREADS = settings["threads"]  # select_device sets this many torch threads on a CPU (default cores - 1)
