@@ -53,6 +53,18 @@ def _pair(value: float | Sequence[float]) -> tuple[float, float]:
     )
 
 
+def source_aspect_crop(
+    size: tuple[int, int], crop_scale: tuple[float, float], crop_ratio: tuple[float, float],
+    height: int, width: int, seed: int,
+) -> A.Compose:
+    """A seeded random resized crop to ``size`` whose aspect ratio is ``crop_ratio`` times the source's own width/height."""
+    aspect = width / height
+    ratio = (crop_ratio[0] * aspect, crop_ratio[1] * aspect)
+    crop = A.Compose([A.RandomResizedCrop(size=size, scale=crop_scale, ratio=ratio, p=1.0)])
+    crop.set_random_seed(seed)
+    return crop
+
+
 class _Seeded:
     seed: int | None = None
     _rng: np.random.Generator | None = None
@@ -122,10 +134,7 @@ class PairAugment(_Seeded):
         rng = self.rng
         crop = self._crops.get((height, width))
         if crop is None:
-            aspect = width / height
-            ratio = (self.crop_ratio[0] * aspect, self.crop_ratio[1] * aspect)
-            crop = A.Compose([A.RandomResizedCrop(size=self.size, scale=self.crop_scale, ratio=ratio, p=1.0)])
-            crop.set_random_seed(int(rng.integers(2**31)))
+            crop = source_aspect_crop(self.size, self.crop_scale, self.crop_ratio, height, width, int(rng.integers(2**31)))
             self._crops[(height, width)] = crop
         return crop
 

@@ -28,6 +28,8 @@ os.environ.setdefault("NO_ALBUMENTATIONS_UPDATE", "1")
 import albumentations as A  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vloc_train.data.augment import source_aspect_crop  # noqa: E402
+
 
 def _range(value: float | Sequence[float], name: str) -> tuple[float, float]:
     if isinstance(value, (int, float)):
@@ -152,10 +154,9 @@ class PlaceAugment:
         rng = self._start()
         pipeline = self._crops.get((height, width))
         if pipeline is None:
-            aspect = width / height
-            ratio = (self.crop_ratio[0] * aspect, self.crop_ratio[1] * aspect)
-            pipeline = A.Compose([A.RandomResizedCrop(size=self.size, scale=self.crop_scale, ratio=ratio, p=1.0)])
-            pipeline.set_random_seed(int(rng.integers(2**31)))
+            pipeline = source_aspect_crop(
+                self.size, self.crop_scale, self.crop_ratio, height, width, int(rng.integers(2**31))
+            )
             self._crops[(height, width)] = pipeline
         return pipeline
 
