@@ -252,15 +252,9 @@ def machine() -> dict[str, Any]:
     import onnxruntime as ort
     import torch
 
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return {"platform": platform.platform(), "cpu": cpu, "cpu_count": os.cpu_count(),
+    from vloc_train.run.provenance import cpu_model
+
+    return {"platform": platform.platform(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
             "onnxruntime": ort.__version__, "torch": torch.__version__}  # fmt: skip
 
 

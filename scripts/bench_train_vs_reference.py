@@ -42,6 +42,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from vloc_train.run.provenance import cpu_model  # noqa: E402
+
 GOAL_RATIO = 1.2  # issue 15: vloc-train images/s >= 1.2x the reference
 
 # Runs inside the reference interpreter (argv[1]: JSON settings); prints one JSON line with each epoch's timing.
@@ -86,16 +89,6 @@ result = [{"epoch": e["epoch"], "steps": e["steps"], "images": images, "train_se
 print("REFERENCE_RESULT " + json.dumps({"epochs": result, "ultralytics": ultralytics.__version__, "torch": torch.__version__,
                                         "torch_threads": torch.get_num_threads(), "workers": trainer.train_loader.num_workers}))
 """
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def ensure_dataset(dataset_yaml: Path) -> None:

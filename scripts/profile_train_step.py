@@ -33,15 +33,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))  # this checkout's vloc_train, as the training subprocess (cwd REPO) imports it
 
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+from vloc_train.run.provenance import cpu_model  # noqa: E402
 
 
 def run_training(experiment: str, epochs: int, threads: int, profile_steps: int, warmup_steps: int, overrides: list[str], workdir: Path) -> dict:

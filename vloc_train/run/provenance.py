@@ -119,6 +119,17 @@ def read_resolved_config(path: Path) -> dict[str, Any]:
     return loaded
 
 
+def cpu_model() -> str:
+    """The CPU's model name from /proc/cpuinfo (Linux); elsewhere what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def machine() -> dict[str, Any]:
     """Where a run computed, as metrics.json's ``machine``: host, platform, CPU count and thread settings.
 
