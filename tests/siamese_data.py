@@ -49,3 +49,46 @@ def make_pairs_dataset(root: Path, places: int = 12, pairs_per_split: dict[str, 
                 rows.append(f"{view(place)},{view(other)},0")
         (root / f"{split}.csv").write_text("\n".join(rows) + "\n")
     return root
+
+
+SENTINEL_THRESHOLD = 123.0
+
+
+def write_untrained_checkpoint(path: Path, data_dir: Path | None = None, seed: int = 0, experiment: str = "untrained",
+                               calibrated: bool = False) -> Path:  # fmt: skip
+    """An untrained Siamese YOLOv5 (16-d, 32 px) in Lightning's checkpoint layout with the vloc keys; its
+    threshold is a sentinel no validation would choose.
+
+    ``calibrated``: BatchNorm statistics taken from a few batches of noise. Freshly initialised ones make
+    this network's eval-mode embedding the same for every image, which scores every pair alike.
+    """
+    import torch
+
+    from vloc_train.lit.base import CHECKPOINT_CONFIG_KEY, CHECKPOINT_TARGET_KEY, CHECKPOINT_TASK_KEY
+    from vloc_train.lit.siamese import SiameseModule
+
+    torch.manual_seed(seed)
+    module = SiameseModule(backbone="yolov5", embedding_dim=16, input_size=[32, 32], bn_momentum=0.1)
+    module.distance_threshold.fill_(SENTINEL_THRESHOLD)
+    if calibrated:
+        for layer in module.modules():
+            if isinstance(layer, torch.nn.BatchNorm2d):
+                layer.momentum = None  # a plain average over the calibration batches
+        with torch.no_grad():
+            for _ in range(3):
+                module.network.embed(torch.rand(8, 3, 32, 32))
+        module.eval()
+    data = {"_target_": "vloc_train.data.pairs_datamodule.PairDataModule", "data_dir": str(data_dir), "image_size": 32,
+            "batch_size": 6, "augment": False, "generate_if_missing": False} if data_dir else {}  # fmt: skip
+    checkpoint = {
+        "state_dict": module.state_dict(),
+        "hyper_parameters": dict(module.hparams),
+        "pytorch-lightning_version": "2.5.0",
+        "epoch": 0,
+        "global_step": 0,
+        CHECKPOINT_TASK_KEY: module.task,
+        CHECKPOINT_TARGET_KEY: f"{SiameseModule.__module__}.{SiameseModule.__qualname__}",
+        CHECKPOINT_CONFIG_KEY: {"data": data, "experiment_name": experiment} if data else {},
+    }
+    torch.save(checkpoint, path)
+    return path

@@ -11,36 +11,11 @@ import json
 from pathlib import Path
 
 import pytest
-import torch
-from siamese_data import make_pairs_dataset
+from siamese_data import SENTINEL_THRESHOLD, make_pairs_dataset, write_untrained_checkpoint
 from spine_run import inprocess
 
 from vloc_train.cli import eval as eval_cli
 from vloc_train.data.pairs_datamodule import PairDataModule
-from vloc_train.lit.base import CHECKPOINT_CONFIG_KEY, CHECKPOINT_TARGET_KEY, CHECKPOINT_TASK_KEY
-from vloc_train.lit.siamese import SiameseModule
-
-SENTINEL_THRESHOLD = 123.0
-
-
-def write_untrained_checkpoint(path: Path, data_dir: Path | None = None) -> Path:
-    torch.manual_seed(0)
-    module = SiameseModule(backbone="yolov5", embedding_dim=16, input_size=[32, 32], bn_momentum=0.1)
-    module.distance_threshold.fill_(SENTINEL_THRESHOLD)
-    data = {"_target_": "vloc_train.data.pairs_datamodule.PairDataModule", "data_dir": str(data_dir), "image_size": 32,
-            "batch_size": 6, "augment": False, "generate_if_missing": False} if data_dir else {}  # fmt: skip
-    checkpoint = {
-        "state_dict": module.state_dict(),
-        "hyper_parameters": dict(module.hparams),
-        "pytorch-lightning_version": "2.5.0",
-        "epoch": 0,
-        "global_step": 0,
-        CHECKPOINT_TASK_KEY: module.task,
-        CHECKPOINT_TARGET_KEY: f"{SiameseModule.__module__}.{SiameseModule.__qualname__}",
-        CHECKPOINT_CONFIG_KEY: {"data": data, "experiment_name": "untrained"} if data else {},
-    }
-    torch.save(checkpoint, path)
-    return path
 
 
 @pytest.fixture(scope="module")

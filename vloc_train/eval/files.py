@@ -117,6 +117,48 @@ def _describe(method: Any, images: dict[Path, np.ndarray]) -> dict[Path, Any]:
     return {path: method.describe(image) for path, image in images.items()}
 
 
+def load_images(pair_set: PairSet | None, retrieval: RetrievalSet | None) -> dict[Path, np.ndarray]:
+    """Every image the pairs and the query/reference folders name, decoded once."""
+    paths: list[Path] = []
+    if pair_set is not None:
+        paths += [p for pair in pair_set.pairs for p in pair]
+    if retrieval is not None:
+        paths += retrieval.queries + retrieval.references
+    return read_images(list(dict.fromkeys(paths)))
+
+
+def score_method(method: Any, images: dict[Path, np.ndarray], pair_set: PairSet | None, retrieval: RetrievalSet | None,
+                 settings: FileEvalSettings, threshold: float | None = None) -> MethodScores:  # fmt: skip
+    """One method's pair distances, retrieval matrix and their metrics (``pairs/*`` at ``threshold`` when given)."""
+    log.info("scoring %s on %d images", method.name, len(images))
+    descriptions = _describe(method, images)
+    result = MethodScores(method.name)
+    if pair_set is not None:
+        result.pair_distances = pair_distances(method, descriptions, pair_set.pairs)
+        result.metrics.update(_pair_metrics(pair_set.labels, result.pair_distances, threshold))
+    if retrieval is not None:
+        matchings = len(retrieval.queries) * len(retrieval.references)
+        if method.pairwise_only and matchings > settings.orb_max_matchings:
+            result.notes.append(f"retrieval skipped: {matchings} image matchings > files.orb_max_matchings {settings.orb_max_matchings}")
+        else:
+            result.matrix = distance_matrix(method, [descriptions[q] for q in retrieval.queries], [descriptions[r] for r in retrieval.references])
+            result.metrics.update({f"retrieval/{k}": v for k, v in retrieval_metrics(result.matrix, retrieval.positives, settings.ks).items()})
+    return result
+
+
+def score_baselines(images: dict[Path, np.ndarray], pair_set: PairSet | None, retrieval: RetrievalSet | None,
+                    settings: FileEvalSettings) -> list[MethodScores]:  # fmt: skip
+    """The classical floors of ``settings.baselines`` on the same images."""
+    baselines = build_baselines(settings.baselines, settings.raw_size, settings.hog_size, settings.orb_features)
+    return [score_method(baseline, images, pair_set, retrieval, settings) for baseline in baselines]
+
+
+def score_network(module: Any, images: dict[Path, np.ndarray], pair_set: PairSet | None, retrieval: RetrievalSet | None,
+                  settings: FileEvalSettings) -> MethodScores:  # fmt: skip
+    """The checkpoint's network, its pair decisions at the threshold validation chose."""
+    return score_method(NetworkMethod(module, settings.batch_size), images, pair_set, retrieval, settings, float(module.distance_threshold))
+
+
 def evaluate_files(module: Any, pair_set: PairSet | None, retrieval: RetrievalSet | None, settings: FileEvalSettings,
                    out: Path) -> dict[str, Any]:  # fmt: skip
     """Score the network and the baselines; write plots/ and scores CSVs under ``out``; return the metrics."""
@@ -124,31 +166,9 @@ def evaluate_files(module: Any, pair_set: PairSet | None, retrieval: RetrievalSe
         raise ValueError("nothing to evaluate: give a pairs CSV or query/reference folders")
     if retrieval is None and pair_set is not None:
         retrieval = pair_set.retrieval
-    paths: list[Path] = []
-    if pair_set is not None:
-        paths += [p for pair in pair_set.pairs for p in pair]
-    if retrieval is not None:
-        paths += retrieval.queries + retrieval.references
-    images = read_images(list(dict.fromkeys(paths)))
+    images = load_images(pair_set, retrieval)
     threshold = float(module.distance_threshold)
-    methods: list[Any] = [NetworkMethod(module, settings.batch_size)]
-    methods += build_baselines(settings.baselines, settings.raw_size, settings.hog_size, settings.orb_features)
-    scores: list[MethodScores] = []
-    for method in methods:
-        log.info("scoring %s on %d images", method.name, len(images))
-        descriptions = _describe(method, images)
-        result = MethodScores(method.name)
-        if pair_set is not None:
-            result.pair_distances = pair_distances(method, descriptions, pair_set.pairs)
-            result.metrics.update(_pair_metrics(pair_set.labels, result.pair_distances, threshold if method.name == MODEL else None))
-        if retrieval is not None:
-            matchings = len(retrieval.queries) * len(retrieval.references)
-            if method.pairwise_only and matchings > settings.orb_max_matchings:
-                result.notes.append(f"retrieval skipped: {matchings} image matchings > files.orb_max_matchings {settings.orb_max_matchings}")
-            else:
-                result.matrix = distance_matrix(method, [descriptions[q] for q in retrieval.queries], [descriptions[r] for r in retrieval.references])
-                result.metrics.update({f"retrieval/{k}": v for k, v in retrieval_metrics(result.matrix, retrieval.positives, settings.ks).items()})
-        scores.append(result)
+    scores = [score_network(module, images, pair_set, retrieval, settings), *score_baselines(images, pair_set, retrieval, settings)]
     network = scores[0]
     metrics: dict[str, Any] = dict(network.metrics)
     metrics["baselines"] = {s.name: {**s.metrics, **({"notes": s.notes} if s.notes else {})} for s in scores[1:]}
