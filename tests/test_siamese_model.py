@@ -102,3 +102,37 @@ def test_per_image_normalisation_removes_illumination() -> None:
         torch.testing.assert_close(branch(relit), branch(image), atol=1e-4, rtol=1e-4)
     with pytest.raises(ValueError, match="per_image"):
         EmbeddingBranch("alexnet", input_norm="global")
+
+
+def test_pool_grid_keeps_where_a_feature_is() -> None:
+    """A feature map and its left/right mirror: one global average cannot tell them apart, a 1x2 grid can."""
+    from vloc_train.models.siamese import EmbeddingHead
+
+    torch.manual_seed(0)
+    features = torch.zeros(1, 8, 2, 4)
+    features[:, :, :, :2] = torch.rand(1, 8, 2, 2)  # all the content in the left half
+    mirrored = features.flip(-1)
+    paper, grid = EmbeddingHead(8, 16).eval(), EmbeddingHead(8, 16, pool_grid=(1, 2)).eval()
+    with torch.no_grad():
+        assert torch.equal(paper(features), paper(mirrored))
+        assert float((grid(features) - grid(mirrored)).abs().max()) > 1e-3
+    assert grid.linear.in_features == 16  # 8 channels x 2 cells
+    with pytest.raises(ValueError, match="pool_grid"):
+        EmbeddingHead(8, 16, pool_grid=(0, 2))
+
+
+def test_pool_grid_model_exports_and_the_runtime_embeds_alike(tmp_path) -> None:
+    import numpy as np
+    from vloc_runtime.embedding import SiameseEmbedder, prepare_image
+
+    from vloc_train.export.onnx_export import export_onnx
+    from vloc_train.lit.siamese import SiameseModule
+
+    torch.manual_seed(0)
+    module = SiameseModule(yolo_scale="n", embedding_dim=8, input_size=[32, 64], pool_grid=[1, 2], distance="l2_euclidean").eval()
+    embedder = SiameseEmbedder(export_onnx(module, tmp_path / "grid.onnx").path)
+    images = np.random.default_rng(0).integers(0, 256, (2, 32, 64, 3), dtype=np.uint8)
+    batch = torch.from_numpy(np.stack([prepare_image(image, (32, 64)) for image in images]))
+    with torch.no_grad():
+        expected = module.network.embed(batch).numpy()
+    np.testing.assert_allclose(embedder.embed_batch(list(images)), expected, atol=1e-4)

@@ -57,6 +57,8 @@ class SiameseModule(VlocModule):
             illumination and colour casts) or "fixed" (``mean``/``std``); inside the network, so
             in the ONNX file too. The paper does not say; per_image is this project's default.
         mean, std: the "fixed" normalisation (default 0 and 1: plain RGB in [0, 1]).
+        pool_grid: [rows, columns] of the head's average pooling, each cell its own features in
+            the embedding's linear layer ([1, 1]: the paper's global average).
         threshold_criterion: what the validation threshold maximises (accuracy | f1 | youden).
         bn_momentum: BatchNorm running-statistics momentum for every BN layer (None: the
             backbone's own, 0.03 for YOLO blocks). Short CPU runs need a faster one (e.g. 0.1):
@@ -91,6 +93,7 @@ class SiameseModule(VlocModule):
         input_norm: str = "per_image",
         loss: str | dict | None = "contrastive",
         optimizer: str = "sgd",
+        pool_grid: list[int] | tuple[int, int] = (1, 1),
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -110,7 +113,9 @@ class SiameseModule(VlocModule):
         self.input_size = (int(size[0]), int(size[1]))
         self.mean = list(mean) if mean is not None else [0.0, 0.0, 0.0]
         self.std = list(std) if std is not None else [1.0, 1.0, 1.0]
-        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale, input_norm)
+        if len(pool_grid) != 2:
+            raise ValueError(f"pool_grid must be [rows, columns], got {list(pool_grid)}")
+        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale, input_norm, tuple(pool_grid))
         if bn_momentum is not None:
             if not 0.0 < bn_momentum <= 1.0:
                 raise ValueError(f"bn_momentum must be in (0, 1], got {bn_momentum}")

@@ -106,13 +106,21 @@ def build_backbone(backbone: str | Mapping[str, Any], yolo_scale: str = "s") -> 
 
 
 class EmbeddingHead(nn.Module):
-    """The paper's head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, D) -> Sigmoid."""
+    """The paper's head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, D) -> Sigmoid.
 
-    def __init__(self, in_channels: int, embedding_dim: int = 1000):
+    ``pool_grid`` (rows, columns) averages the feature map over a grid of cells instead of one and
+    keeps the cells apart in the linear layer, so the embedding knows *where* in the frame a
+    feature is (the horizon, the track, a tree line) and not only that it occurs; (1, 1) is the paper's.
+    """
+
+    def __init__(self, in_channels: int, embedding_dim: int = 1000, pool_grid: tuple[int, int] = (1, 1)):
         super().__init__()
-        self.pool = nn.AdaptiveAvgPool2d(1)
+        rows, columns = (int(v) for v in pool_grid)
+        if rows < 1 or columns < 1:
+            raise ValueError(f"pool_grid must be two positive ints (rows, columns), got {list(pool_grid)}")
+        self.pool = nn.AdaptiveAvgPool2d((rows, columns))
         self.flatten = nn.Flatten()
-        self.linear = nn.Linear(in_channels, embedding_dim)
+        self.linear = nn.Linear(in_channels * rows * columns, embedding_dim)
         self.sigmoid = nn.Sigmoid()
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
@@ -159,12 +167,13 @@ class EmbeddingBranch(nn.Module):
         std: list[float] | None = None,
         yolo_scale: str = "s",
         input_norm: str = "fixed",
+        pool_grid: tuple[int, int] = (1, 1),
     ):
         super().__init__()
         self.backbone_name = backbone_label(backbone)
         self.normalize = InputNormalize(mean or [0.0, 0.0, 0.0], std or [1.0, 1.0, 1.0], input_norm)
         self.backbone, self.feature_channels = build_backbone(backbone, yolo_scale)
-        self.head = EmbeddingHead(self.feature_channels, embedding_dim)
+        self.head = EmbeddingHead(self.feature_channels, embedding_dim, pool_grid)
         self.embedding_dim = embedding_dim
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -197,11 +206,12 @@ class SiameseNetwork(nn.Module):
         std: list[float] | None = None,
         yolo_scale: str = "s",
         input_norm: str = "fixed",
+        pool_grid: tuple[int, int] = (1, 1),
     ):
         super().__init__()
         if distance not in DISTANCES:
             raise ValueError(f"unknown distance {distance!r}; choose from {', '.join(DISTANCES)}")
-        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale, input_norm)
+        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale, input_norm, pool_grid)
         self.distance = distance
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
