@@ -22,6 +22,8 @@ file decoding is not timed) in each ``--modes``:
 - ``pipelined``: ``vloc_runtime.positioning_pipeline.run_pipelined``, the network of frame
   t + 1 on a second thread while frame t is refined and solved (onnxruntime on
   ``--pipeline-threads``); its poses are checked to equal the sequential ones.
+- ``parallel``: ``run_parallel``, whole frames on ``--workers`` threads at once (onnxruntime on
+  ``--pipeline-threads`` per run), results in frame order; poses checked likewise.
 
 Per run: each stage's p50 / p95 / mean wall time, FPS = frames / wall time of the whole run,
 the CPU time per frame, the load average before and after (other jobs on the machine slow
@@ -51,7 +53,13 @@ from vloc_runtime.formats import atomic_write_text, read_camera_yaml, read_marke
 from vloc_runtime.marker_observations import localisable_mask, read_marker_labels
 from vloc_runtime.model import load_onnx
 from vloc_runtime.positioning import KEYPOINT_MODES, MarkerPositioner, localisation_rates
-from vloc_runtime.positioning_pipeline import STAGES, PositioningPipeline, run_pipelined, run_sequential
+from vloc_runtime.positioning_pipeline import (
+    STAGES,
+    PositioningPipeline,
+    run_parallel,
+    run_pipelined,
+    run_sequential,
+)
 from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 from vloc_train.data.synth.markers import dataset_patterns
@@ -172,9 +180,19 @@ def accuracy_figures(estimates, paths: list[Path], data: Path | None) -> dict:
     return figures
 
 
-def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str, passes: int, warmup: int) -> tuple[dict, list]:
+MODES = ("sequential", "pipelined", "parallel")
+
+
+def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str, passes: int, warmup: int,
+              workers: int = 2) -> tuple[dict, list]:  # fmt: skip
     """One mode over ``passes`` passes of the frames: stage percentiles, FPS, CPU per frame, load; and the first pass's poses."""
-    runner = run_pipelined if mode == "pipelined" else run_sequential
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
+    if mode == "parallel":
+        def runner(pipeline, images):
+            return run_parallel(pipeline, images, workers=workers)
+    else:
+        runner = run_pipelined if mode == "pipelined" else run_sequential
     for _ in runner(pipeline, frames[:warmup]):
         pass
     load_before = machine_load()
@@ -188,11 +206,18 @@ def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str
     network_cpu = stage_cpu["pre"] + stage_cpu["infer"] + stage_cpu["decode"]
     geometry_cpu = stage_cpu["refine"] + stage_cpu["pnp"]
     # What an idle machine would give, from each thread's own CPU time per stage: one thread does
-    # all stages in turn (sequential), or the two halves overlap and the slower one sets the pace.
+    # all stages in turn (sequential), the two halves overlap and the slower one sets the pace
+    # (pipelined), or whole frames share the workers (parallel; as if the GIL never made them wait).
     # Only valid with onnxruntime on 1 thread (its pool's CPU is not seen by thread_time).
-    bound = network_cpu + geometry_cpu if mode == "sequential" else max(network_cpu, geometry_cpu)
+    if mode == "sequential":
+        bound = network_cpu + geometry_cpu
+    elif mode == "pipelined":
+        bound = max(network_cpu, geometry_cpu)
+    else:
+        bound = (network_cpu + geometry_cpu) / min(workers, os.cpu_count() or 1)
     return {
         "mode": mode,
+        "workers": workers if mode == "parallel" else 1,
         "onnxruntime_threads_note": "fps_from_thread_cpu counts onnxruntime's work only with 1 thread",
         "frames_timed": len(results),
         "fps": len(results) / elapsed,
@@ -217,7 +242,7 @@ def same_poses(first: list, second: list) -> bool:
 
 def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarray], paths: list[Path], data: Path | None,
                 modes: list[str], threads: int, pipeline_threads: int, passes: int, warmup: int,
-                low_score: float | None = None) -> list[dict]:  # fmt: skip
+                low_score: float | None = None, workers: int = 2) -> list[dict]:  # fmt: skip
     """Every mode for one ONNX file; rows carry the file, its size, precision and provenance.
 
     ``low_score``: the detector keeps boxes down to that score and the positioner counts those
@@ -225,7 +250,7 @@ def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarra
     """
     rows, reference = [], None
     for mode in modes:
-        ort_threads = pipeline_threads if mode == "pipelined" else threads
+        ort_threads = threads if mode == "sequential" else pipeline_threads
         model = load_onnx(path, "detect", threads=ort_threads)  # onnxruntime ignores OMP_NUM_THREADS: set its pool
         detector = Detector(model)
         if low_score is not None:
@@ -233,7 +258,9 @@ def bench_model(path: Path, positioner: MarkerPositioner, frames: list[np.ndarra
                                           patterns=positioner.patterns, verified_below_score=detector.conf_threshold)  # fmt: skip
             detector.conf_threshold = low_score
         pipeline = PositioningPipeline(detector, positioner)
-        figures, estimates = bench_run(pipeline, frames, mode, passes, warmup)
+        # Frames side by side each get one OpenCV thread, as each gets one onnxruntime thread.
+        cv2.setNumThreads(1 if mode == "parallel" else threads)
+        figures, estimates = bench_run(pipeline, frames, mode, passes, warmup, workers)
         row = {
             "model": str(path),
             "imgsz": list(model.input_size),  # [height, width] of the network input
@@ -303,10 +330,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keypoints", choices=KEYPOINT_MODES[:2], default="refined", help="PnP keypoints (default refined)")
     parser.add_argument("--low-score", type=float, metavar="S",
                         help="detector boxes down to score S, those under the model's threshold counted only where their bits are read")  # fmt: skip
-    parser.add_argument("--modes", nargs="+", choices=("sequential", "pipelined"), default=["sequential", "pipelined"])
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=["sequential", "pipelined"],
+                        help="runners to time (default sequential pipelined; parallel = whole frames on --workers threads)")  # fmt: skip
+    parser.add_argument("--workers", type=int, default=2, help="threads of the parallel mode, one frame each (default 2)")
     parser.add_argument("--threads", type=int, default=2, help="onnxruntime and OpenCV threads, sequential mode (default 2)")
     parser.add_argument("--pipeline-threads", type=int, default=1,
-                        help="onnxruntime threads in pipelined mode (default 1: the other core runs the geometry)")  # fmt: skip
+                        help="onnxruntime threads in pipelined and parallel modes (default 1: the other core runs the geometry / the other frame)")  # fmt: skip
     parser.add_argument("--frames", type=int, default=60, help="test frames (default 60, the small set's whole split)")
     parser.add_argument("--passes", type=int, default=2, help="timed passes over the frames per run (default 2)")
     parser.add_argument("--warmup", type=int, default=5)
@@ -357,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
                        for path in list(models)]  # fmt: skip
         for path in models:
             rows = bench_model(path, positioner, frames, paths, data, args.modes, args.threads, args.pipeline_threads,
-                               args.passes, args.warmup, args.low_score)  # fmt: skip
+                               args.passes, args.warmup, args.low_score, args.workers)  # fmt: skip
             for row in rows:
                 if str(path).startswith(scratch):
                     made = "untrained export" if "untrained" in Path(path).name else "export of --ckpt"
@@ -373,6 +402,7 @@ def main(argv: list[str] | None = None) -> int:
         "keypoints": args.keypoints,
         "threads": args.threads,
         "pipeline_threads": args.pipeline_threads,
+        "workers": args.workers,
         "cpu_count": os.cpu_count(),
         "machine": platform.platform(),
         "processor": platform.processor(),

@@ -1,4 +1,4 @@
-"""The pipelined positioning runner: the same poses as the sequential one, in order; errors and early stops."""
+"""The pipelined and frame-parallel positioning runners: the same poses as the sequential one, in order; errors and early stops."""
 
 from __future__ import annotations
 
@@ -13,7 +13,13 @@ from vloc_runtime.detection import Detections
 from vloc_runtime.errors import InputError
 from vloc_runtime.formats import CameraModel
 from vloc_runtime.positioning import MarkerPositioner, localisation_rates
-from vloc_runtime.positioning_pipeline import STAGES, PositioningPipeline, run_pipelined, run_sequential
+from vloc_runtime.positioning_pipeline import (
+    STAGES,
+    PositioningPipeline,
+    run_parallel,
+    run_pipelined,
+    run_sequential,
+)
 
 CAMERA = CameraModel.from_intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
 
@@ -55,13 +61,21 @@ def scene():
     return frames, poses
 
 
-def test_pipelined_runner_gives_the_sequential_poses_in_order(scene) -> None:
+RUNNERS = {
+    "pipelined": (run_pipelined, "vloc-positioning-network"),
+    "parallel": (lambda pipeline, images, **kw: run_parallel(pipeline, images, workers=3, **kw), "vloc-positioning_"),
+}
+
+
+@pytest.mark.parametrize("runner_name", sorted(RUNNERS))
+def test_threaded_runners_give_the_sequential_poses_in_order(scene, runner_name: str) -> None:
     frames, poses = scene
     detector = ScriptedDetector(frames, poses)
     pipeline = PositioningPipeline(detector, MarkerPositioner(CAMERA, MARKERS, "refined"))
     order = [0, 1, 2, 3, 2, 0, 3, 1]  # repeats, so a frame's result cannot be told by position alone
-    sequential = list(run_sequential(pipeline, [frames[i] for i in order]))
-    pipelined = list(run_pipelined(pipeline, [frames[i] for i in order]))
+    runner, thread_prefix = RUNNERS[runner_name]
+    sequential = list(run_sequential(PositioningPipeline(ScriptedDetector(frames, poses), pipeline.positioner), [frames[i] for i in order]))
+    pipelined = list(runner(pipeline, [frames[i] for i in order]))
     assert len(pipelined) == len(sequential) == len(order)
     for index, (a, b) in zip(order, zip(sequential, pipelined)):
         assert a.estimate.status == b.estimate.status == "ok"
@@ -70,12 +84,15 @@ def test_pipelined_runner_gives_the_sequential_poses_in_order(scene) -> None:
         assert a.estimate.markers_used == b.estimate.markers_used
         assert np.linalg.norm(b.estimate.position - poses[index][:3, 3]) < 0.05
         assert set(b.stage_ms) == set(STAGES) and all(v >= 0 for v in b.stage_ms.values())
-    # The network half ran on the runner's own thread, not the caller's.
-    assert "vloc-positioning-network" in detector.infer_threads
+    # The network ran on the runner's own threads, not the caller's (the parallel runner: on more than one).
+    own = {name for name in detector.infer_threads if name.startswith(thread_prefix)}
+    assert own and threading.current_thread().name not in detector.infer_threads
+    assert runner_name == "pipelined" or len(own) > 1
     assert localisation_rates([r.estimate for r in pipelined], [True] * 4 + [False] * 4)["localised_localisable"] == 4
 
 
-def test_pipelined_runner_reraises_an_error_of_the_frame_source_in_order(scene) -> None:
+@pytest.mark.parametrize("runner_name", sorted(RUNNERS))
+def test_threaded_runners_reraise_an_error_of_the_frame_source_in_order(scene, runner_name: str) -> None:
     frames, poses = scene
     pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
 
@@ -86,7 +103,7 @@ def test_pipelined_runner_reraises_an_error_of_the_frame_source_in_order(scene) 
 
     received = []
     with pytest.raises(OSError, match="frame 2: unreadable"):
-        for result in run_pipelined(pipeline, source()):
+        for result in RUNNERS[runner_name][0](pipeline, source()):
             received.append(result)
     assert len(received) == 2
 
@@ -103,6 +120,19 @@ def test_closing_the_pipelined_runner_early_stops_its_thread(scene) -> None:
         next(run_pipelined(pipeline, frames, queue_depth=0))
 
 
+def test_closing_the_parallel_runner_early_leaves_no_thread_and_bad_sizes_are_refused(scene) -> None:
+    frames, poses = scene
+    pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
+    runner = run_parallel(pipeline, (frames[i % 4] for i in range(1000)), workers=2)
+    next(runner)
+    runner.close()
+    assert not [t for t in threading.enumerate() if t.name.startswith("vloc-positioning_")]
+    with pytest.raises(InputError, match="workers 0"):
+        next(run_parallel(pipeline, frames, workers=0))
+    with pytest.raises(InputError, match="in_flight 0"):
+        next(run_parallel(pipeline, frames, in_flight=0))
+
+
 @pytest.mark.slow
 def test_pnp_command_pipeline_matches_sequential_with_an_exported_detector(tmp_path: Path, capsys) -> None:
     """``vloc-runtime pnp --pipeline`` writes the same poses.csv as the sequential run (onnxruntime, 1 thread)."""
@@ -117,15 +147,16 @@ def test_pnp_command_pipeline_matches_sequential_with_an_exported_detector(tmp_p
     model = export_untrained("lightv8n", 320, tmp_path)
     root, command = _scene_command(tmp_path, POSES)
     outputs = {}
-    for name, extra in (("sequential", []), ("pipelined", ["--pipeline"])):
+    for name, extra in (("sequential", []), ("pipelined", ["--pipeline"]), ("parallel", ["--workers", "2"])):
         code = cli.main([*command, "--model", str(model), "--threads", "1", "--truth", str(root / "poses" / "test.txt"),
                          "--out", str(tmp_path / name), *extra])  # fmt: skip
         assert code == 0
         report = json.loads(capsys.readouterr().out)
         assert report["pipelined"] is (name == "pipelined") and set(report["stage_ms"]) == set(STAGES)
+        assert report["workers"] == (2 if name == "parallel" else 1)
         assert report["localisable_frames"] == 3  # every rendered frame shows its 6 markers whole
         outputs[name] = (tmp_path / name / "poses.csv").read_text()
-    assert outputs["sequential"] == outputs["pipelined"]
+    assert outputs["sequential"] == outputs["pipelined"] == outputs["parallel"]
 
 
 def test_bench_positioning_times_both_modes_and_reports_the_load(scene) -> None:
@@ -139,8 +170,10 @@ def test_bench_positioning_times_both_modes_and_reports_the_load(scene) -> None:
     pipeline = PositioningPipeline(ScriptedDetector(frames, poses), MarkerPositioner(CAMERA, MARKERS, "refined"))
     sequential, first = bench_run(pipeline, frames, "sequential", passes=2, warmup=1)
     pipelined, second = bench_run(pipeline, frames, "pipelined", passes=2, warmup=1)
-    assert sequential["frames_timed"] == pipelined["frames_timed"] == 2 * len(frames)
-    for figures in (sequential, pipelined):
+    parallel, third = bench_run(pipeline, frames, "parallel", passes=2, warmup=1)
+    assert sequential["frames_timed"] == pipelined["frames_timed"] == parallel["frames_timed"] == 2 * len(frames)
+    assert same_poses(first, third) and parallel["workers"] == 2
+    for figures in (sequential, pipelined, parallel):
         assert set(figures["stage_ms"]) == set(STAGES) and figures["fps"] > 0
         assert all(s["p50"] <= s["p95"] for s in figures["stage_ms"].values())
         assert len(figures["load_before"]["load_average_1_5_15min"]) == 3

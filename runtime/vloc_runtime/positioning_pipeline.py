@@ -13,8 +13,11 @@ A frame passes five stages, each timed by the runners:
 :func:`run_sequential` runs them one after the other. :func:`run_pipelined` runs ``pre``,
 ``infer`` and ``decode`` of frame t + 1 on a second thread while the calling thread runs
 ``refine`` and ``pnp`` of frame t: onnxruntime and most OpenCV calls release the GIL, so on
-two cores the network and the geometry overlap. Both give the same poses, in the same order
-(the stages are the same calls on the same inputs; only their timing differs).
+two cores the network and the geometry overlap. :func:`run_parallel` runs whole frames on
+several threads at once, so the network of two frames can run side by side too; its pace is
+set by the whole frame's CPU time over the cores, where the pipelined runner's is set by its
+slower half. All give the same poses, in frame order (the stages are the same calls on the
+same inputs; only their timing differs).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
@@ -185,3 +189,47 @@ def run_pipelined(
     finally:
         stop.set()
         worker.join()
+
+
+def _whole_frame(pipeline: PositioningPipeline, image_bgr: np.ndarray) -> FrameResult:
+    observations, context, times = _detect(pipeline, image_bgr)
+    return _locate(pipeline, observations, context, times)
+
+
+def run_parallel(pipeline: PositioningPipeline, images: Iterable[np.ndarray], workers: int = 2,
+                 in_flight: int | None = None) -> Iterator[FrameResult]:  # fmt: skip
+    """Like :func:`run_sequential`, with each frame's five stages on one of ``workers`` threads.
+
+    Frames are handed out in order and their results come back in order; at most ``in_flight``
+    frames (default ``2 * workers``) are submitted and not yet returned. The pipeline is shared:
+    the detector and positioner keep no per-frame state, and onnxruntime sessions may be run
+    from several threads at once (give each run 1 onnxruntime thread, so ``workers`` runs fill
+    ``workers`` cores). ``images`` is read on the calling thread; an exception it or a frame
+    raises is re-raised in frame order, after the results of the frames before it. Closing the
+    iterator early cancels the frames not yet started and waits for the running ones.
+    """
+    if workers < 1:
+        raise InputError(f"workers {workers}: expected at least 1")
+    limit = 2 * workers if in_flight is None else in_flight
+    if limit < 1:
+        raise InputError(f"in_flight {limit}: expected at least 1")
+    from concurrent.futures import ThreadPoolExecutor
+
+    pending: deque = deque()
+    source_error: BaseException | None = None
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="vloc-positioning") as pool:
+        try:
+            try:
+                for image_bgr in images:
+                    pending.append(pool.submit(_whole_frame, pipeline, image_bgr))
+                    if len(pending) >= limit:
+                        yield pending.popleft().result()
+            except Exception as error:  # the frame source failed: the frames read before it come first
+                source_error = error
+            while pending:
+                yield pending.popleft().result()
+            if source_error is not None:
+                raise source_error
+        finally:
+            for future in pending:
+                future.cancel()

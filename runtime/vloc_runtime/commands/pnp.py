@@ -10,6 +10,8 @@ Examples::
     vloc-runtime pnp --oracle-labels datasets/markers/labels/test --keypoints label-corners ...
     # two threads: the network on frame t+1 while frame t's keypoints and pose are solved (same poses)
     vloc-runtime pnp --model lightv8n.onnx --pipeline --threads 1 ...
+    # whole frames on 2 threads at once, each onnxruntime run on 1 thread (same poses, in order)
+    vloc-runtime pnp --model lightv8n.onnx --workers 2 --threads 1 ...
 
 Writes ``OUT/trajectory.tum`` (localised frames; timestamp = frame index in sorted
 file-name order, as the dataset's poses.txt), ``OUT/poses.csv`` (every frame: status,
@@ -60,6 +62,7 @@ from vloc_runtime.positioning_pipeline import (
     STAGES,
     FrameResult,
     PositioningPipeline,
+    run_parallel,
     run_pipelined,
     run_sequential,
 )
@@ -142,6 +145,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="run the network (and image reading) of frame t+1 on a second thread while frame t's keypoints and "
         "pose are solved: the same poses, faster on 2+ cores",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run whole frames on N threads at once (results in frame order, the same poses); with --threads 1, "
+        "N runs of the network fill N cores (default 1: one frame at a time)",
     )
     parser.add_argument(
         "--threads",
@@ -300,6 +311,10 @@ def run(args: argparse.Namespace) -> dict:
         raise CommandError(f"{args.oracle_labels}: not a directory of YOLO label files")
     if args.pipeline and args.oracle_labels is not None:
         raise CommandError("--pipeline overlaps the detector with the geometry; it needs --model, not --oracle-labels")
+    if args.workers < 1:
+        raise CommandError(f"--workers {args.workers}: expected at least 1")
+    if args.workers > 1 and (args.pipeline or args.oracle_labels is not None):
+        raise CommandError("--workers runs whole detector frames in parallel; it needs --model and cannot be combined with --pipeline")
     if args.min_markers < 1:
         raise CommandError(f"--min-markers {args.min_markers}: expected at least 1")
     if args.threads is not None and args.threads < 1:
@@ -373,9 +388,12 @@ def run(args: argparse.Namespace) -> dict:
             observations = read_marker_labels(label, camera.image_width, camera.image_height)
             results.append(FrameResult(positioner.estimate(observations, read(path))))
     else:
-        runner = run_pipelined if args.pipeline else run_sequential
-        # Images are read by the runner's network side (a second thread with --pipeline).
-        frames = runner(pipeline, (read(path) for path in images))
+        if args.workers > 1:
+            frames = run_parallel(pipeline, (read(path) for path in images), workers=args.workers)
+        else:
+            runner = run_pipelined if args.pipeline else run_sequential
+            # Images are read by the runner's network side (a second thread with --pipeline).
+            frames = runner(pipeline, (read(path) for path in images))
         for result in progress(frames, "pnp", minimum=1, total=len(images)):
             results.append(result)
     elapsed = time.perf_counter() - started
@@ -406,6 +424,7 @@ def run(args: argparse.Namespace) -> dict:
         # Frames per second of the whole loop (image read, detection, keypoints, PnP).
         "fps": len(images) / elapsed if elapsed > 0 else math.nan,
         "pipelined": bool(args.pipeline),
+        "workers": args.workers,
         "onnxruntime_threads": args.threads,
         "stage_ms": stage_percentiles(results),
         "trajectory": str(args.out / "trajectory.tum"),
