@@ -47,6 +47,8 @@ NUM_CLASSES = 13  # the marker classes of seed 002
 MODELS: dict[str, dict[str, Any]] = {
     "yolov8n": {"head": "detect", "structure": "full"},
     "lightv8n": {"head": "gdetect", "structure": "trim"},
+    # one GhostConv per head branch (model=lightv8n_single_ghost), the cheaper reading of GDetect
+    "lightv8n_single_ghost": {"head": "gdetect_single", "structure": "trim"},
 }
 BASELINE = "yolov8n"
 

@@ -64,7 +64,7 @@ from vloc_runtime.trajectory_metrics import json_safe, positioning_report
 
 from vloc_train.data.synth.markers import dataset_patterns
 
-UNTRAINED = {"lightv8n": ("n", "gdetect", "trim"), "yolov8n": ("n", "detect", "full")}
+UNTRAINED = {"lightv8n": ("n", "gdetect", "trim"), "lightv8n_single_ghost": ("n", "gdetect_single", "trim"), "yolov8n": ("n", "detect", "full")}
 
 
 def parse_size(text: str) -> tuple[int, int]:

@@ -75,7 +75,36 @@ def test_trim_structure_drops_p5_and_has_two_heads():
     assert light / full == pytest.approx(0.27, abs=0.01)
 
 
-@pytest.mark.parametrize("head, structure", [("detect", "full"), ("gdetect", "trim")])
+def test_gdetect_single_has_one_ghostconv_per_branch_and_costs_under_0_59_of_yolov8n():
+    from vloc_train.models.blocks import fuse_model
+    from vloc_train.run.cost import gflops
+
+    single = build_yolov8(13, head="gdetect_single", structure="trim")
+    for branch in list(single.head.box_branches) + list(single.head.class_branches):
+        assert isinstance(branch[0], GhostConv) and isinstance(branch[1], torch.nn.Conv2d) and len(branch) == 2
+    paper = build_yolov8(13, head="gdetect", structure="trim")
+    # One GhostConv fewer per branch: its parameters and nothing else.
+    dropped = sum(count_parameters(branch[1]) for branch in list(paper.head.box_branches) + list(paper.head.class_branches))
+    assert count_parameters(paper) - count_parameters(single) == dropped
+    image = torch.zeros(1, 3, 640, 640)
+    full_flops = gflops(_Predict(fuse_model(build_yolov8(13).eval())), image)
+    single_flops = gflops(_Predict(fuse_model(single.eval())), image)
+    paper_flops = gflops(_Predict(fuse_model(paper.eval())), image)
+    assert single_flops / full_flops <= 0.59 < paper_flops / full_flops  # docs/detection.md: 0.545 and 0.621
+    with torch.no_grad():
+        assert [tuple(x.shape) for x in single.eval()(torch.zeros(1, 3, 320, 320))] == [(1, 77, 40, 40), (1, 77, 20, 20)]
+
+
+class _Predict(torch.nn.Module):
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, x):
+        return self.model.predict(x)
+
+
+@pytest.mark.parametrize("head, structure", [("detect", "full"), ("gdetect", "trim"), ("gdetect_single", "trim")])
 def test_fused_equals_unfused(head, structure):
     torch.manual_seed(0)
     model = build_yolov8(13, head=head, structure=structure)

@@ -8,7 +8,9 @@ Variants are three independent choices:
 * ``head``: ``detect`` (reference) or ``gdetect``. GDetect replaces **every 3x3
   convolution of the head** (the two per branch, box and class, at every level) with
   ``GhostConv(k=3)``; the final 1x1 prediction convolutions stay plain ``Conv2d`` because
-  a Ghost split of a linear output layer would halve its rank.
+  a Ghost split of a linear output layer would halve its rank. ``gdetect_single`` is the
+  other reading of the paper's "two parallel convolution layers" (one GhostConv per branch,
+  the two branches being the two layers), cheaper to run; not the default.
 * ``structure``: ``full`` (three heads on layers 15/18/21, strides 8/16/32) or ``trim``
   (TrimYOLO). Trim removes backbone layers 7 (Conv/2) and 8 (C2f) and PAN layers 19
   (Conv/2) and 21 (C2f), as the paper says. What the paper leaves open, decided here:
@@ -34,7 +36,7 @@ from torch import nn
 
 from vloc_train.models.blocks import SPPF, C2f, Concat, Conv, GhostConv, Upsample, scale_channels, scale_depth
 
-HEADS = ("detect", "gdetect")
+HEADS = ("detect", "gdetect", "gdetect_single")
 STRUCTURES = ("full", "trim")
 TRIM_HEADS = ("12_15", "15_18")
 
@@ -120,10 +122,12 @@ class DFL(nn.Module):
 class DetectHead(nn.Module):
     """Decoupled anchor-free head: per level a box branch (4 x reg_max DFL logits) and a class branch.
 
-    ``ghost=True`` builds GDetect: each 3x3 Conv becomes a GhostConv.
+    ``ghost=True`` builds GDetect: each 3x3 Conv becomes a GhostConv. ``branch_depth`` is the
+    number of 3x3 blocks per branch before its 1x1 prediction (2 in YOLOv8).
     """
 
-    def __init__(self, num_classes: int, in_channels: tuple[int, ...], strides: tuple[int, ...], reg_max: int = 16, ghost: bool = False):
+    def __init__(self, num_classes: int, in_channels: tuple[int, ...], strides: tuple[int, ...], reg_max: int = 16, ghost: bool = False,
+                 branch_depth: int = 2):  # fmt: skip
         super().__init__()
         self.num_classes = num_classes
         self.reg_max = reg_max
@@ -131,15 +135,16 @@ class DetectHead(nn.Module):
         self.outputs_per_anchor = 4 * reg_max + num_classes
         box_width = max(16, in_channels[0] // 4, 4 * reg_max)
         class_width = max(in_channels[0], min(num_classes, 100))
+        if branch_depth < 1:
+            raise ValueError(f"branch_depth must be >= 1, got {branch_depth}")
         block = GhostConv if ghost else Conv
-        self.box_branches = nn.ModuleList(
-            nn.Sequential(block(c, box_width, 3), block(box_width, box_width, 3), nn.Conv2d(box_width, 4 * reg_max, 1))
-            for c in in_channels
-        )
-        self.class_branches = nn.ModuleList(
-            nn.Sequential(block(c, class_width, 3), block(class_width, class_width, 3), nn.Conv2d(class_width, num_classes, 1))
-            for c in in_channels
-        )
+
+        def branch(c_in: int, width: int, outputs: int) -> nn.Sequential:
+            blocks = [block(c_in if index == 0 else width, width, 3) for index in range(branch_depth)]
+            return nn.Sequential(*blocks, nn.Conv2d(width, outputs, 1))
+
+        self.box_branches = nn.ModuleList(branch(c, box_width, 4 * reg_max) for c in in_channels)
+        self.class_branches = nn.ModuleList(branch(c, class_width, num_classes) for c in in_channels)
         self.dfl = DFL(reg_max)
         self.initialise_biases()
 
@@ -250,7 +255,8 @@ class YOLOv8(nn.Module):
             head_channels, strides = (ch(256), ch(512)), (8, 16)
         else:
             head_channels, strides = (ch(256), ch(512), ch(1024)), (8, 16, 32)
-        self.head = DetectHead(num_classes, head_channels, strides, reg_max, ghost=head == "gdetect")  # layer 22
+        ghost = head.startswith("gdetect")
+        self.head = DetectHead(num_classes, head_channels, strides, reg_max, ghost=ghost, branch_depth=1 if head == "gdetect_single" else 2)  # layer 22
         self.strides = strides
         self.reg_max = reg_max
 
