@@ -125,6 +125,13 @@ def export_untrained(variant: str, imgsz: int | tuple[int, int], out: Path, num_
     return path
 
 
+def scratch_folder(scratch: Path, name: str) -> Path:
+    """A new, empty folder ``scratch/name`` for one input's exports (an existing one is an error, never reused)."""
+    folder = scratch / name
+    folder.mkdir(parents=True, exist_ok=False)
+    return folder
+
+
 def export_checkpoint(ckpt: Path, imgsz: tuple[int, int], out: Path) -> Path:
     """A trained checkpoint exported at ``imgsz`` (h, w) through the project's exporter (``vloc-export`` does the same)."""
     import torch
@@ -136,6 +143,8 @@ def export_checkpoint(ckpt: Path, imgsz: tuple[int, int], out: Path) -> Path:
     module = load_module_from_checkpoint(ckpt)
     height, width = imgsz
     path = out / f"{Path(ckpt).stem}_{height}x{width}.onnx"
+    if path.exists():
+        raise FileExistsError(f"{path}: already exported; refusing to overwrite another model's export")
     return export_onnx(module, path, exported_from={"ckpt_path": str(ckpt), "by": "scripts/bench_positioning.py --ckpt"},
                        image_size=(height, width)).path  # fmt: skip
 
@@ -374,16 +383,19 @@ def main(argv: list[str] | None = None) -> int:
         for variant in args.untrained:
             for size in args.imgsz:
                 models.append(export_untrained(variant, size, Path(scratch)))
-        for ckpt in args.ckpt:
+        # One folder per input file: two checkpoints (or models) with the same file name, e.g. two
+        # runs' best.ckpt, must not overwrite each other's exports.
+        for index, ckpt in enumerate(args.ckpt):
+            folder = scratch_folder(Path(scratch), f"ckpt{index}")
             for size in args.imgsz:
-                models.append(export_checkpoint(ckpt, size, Path(scratch)))
+                models.append(export_checkpoint(ckpt, size, folder))
         if args.int8:
             from bench_deploy import quantize_int8
 
             if data is None:
                 parser.error("--int8 calibrates on the markers set's train split: give --data")
-            models += [quantize_int8(path, Path(scratch) / f"{Path(path).stem}.int8.onnx", data / "images" / "train")
-                       for path in list(models)]  # fmt: skip
+            models += [quantize_int8(path, scratch_folder(Path(scratch), f"int8_{index}") / f"{Path(path).stem}.int8.onnx", data / "images" / "train")
+                       for index, path in enumerate(list(models))]  # fmt: skip
         for path in models:
             rows = bench_model(path, positioner, frames, paths, data, args.modes, args.threads, args.pipeline_threads,
                                args.passes, args.warmup, args.low_score, args.workers)  # fmt: skip
@@ -392,7 +404,8 @@ def main(argv: list[str] | None = None) -> int:
                     made = "untrained export" if "untrained" in Path(path).name else "export of --ckpt"
                     if row["precision"] == "int8":
                         made = "int8 of an fp32 file above"
-                    row["model"] = f"{Path(path).name} (made by this script: {made})"
+                    source = (row.get("exported_from") or {}).get("ckpt_path") if isinstance(row.get("exported_from"), dict) else None
+                    row["model"] = f"{Path(path).name} (made by this script: {made}" + (f" {source})" if source else ")")
             results += rows
     report = {
         "started_utc": started,

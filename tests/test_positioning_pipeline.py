@@ -179,3 +179,26 @@ def test_bench_positioning_times_both_modes_and_reports_the_load(scene) -> None:
         assert len(figures["load_before"]["load_average_1_5_15min"]) == 3
     assert len(first) == len(frames) and same_poses(first, second) and all(e.ok for e in first)
     assert not same_poses(first, second[::-1])
+
+
+def test_bench_positioning_keeps_two_checkpoints_of_the_same_file_name_apart(tmp_path: Path) -> None:
+    """Two runs' ``best.ckpt`` are two models: each row is timed on its own checkpoint's export."""
+    import json
+
+    from test_export_rect import detect_checkpoint
+    from test_pnp import _scripts
+
+    _scripts()
+    import bench_positioning
+
+    checkpoints = []
+    for run in ("run_a", "run_b"):
+        (tmp_path / run).mkdir()
+        checkpoints.append(detect_checkpoint(tmp_path / run / "best.ckpt"))
+    out = tmp_path / "bench.json"
+    code = bench_positioning.main([*(arg for ckpt in checkpoints for arg in ("--ckpt", str(ckpt))), "--imgsz", "128", "--modes", "sequential",
+                                   "--frames", "2", "--passes", "1", "--warmup", "0", "--data", str(tmp_path / "no_set"), "--out", str(out)])  # fmt: skip
+    assert code in (0, None)
+    rows = json.loads(out.read_text())["results"]
+    assert [row["exported_from"]["ckpt_path"] for row in rows] == [str(ckpt) for ckpt in checkpoints]
+    assert len({row["model"] for row in rows}) == 2
