@@ -20,11 +20,11 @@ data:
   batch_size: 8
   # one loader process beside the training process keeps both cores busy (scripts/bench_train_throughput.py)
   num_workers: 1
-  close_mosaic: 4
-  # data.lighting=0.4 data.fliplr=0.5 data.flipud=0.5 (40 % of the samples in a changed visit's look, DetectAugment
-  # step 3b, and both flips) was measured at these 16 epochs: val mAP50 0.285 against 0.324 without (test 0.318 vs
-  # 0.391; changed-light recall up, noon recall down; docs/object_loops.md), so chosen on val: off.
-  lighting: 0.0
+  close_mosaic: 6
+  # 20 % of the samples in a changed visit's look (DetectAugment step 3b). Chosen on val (docs/object_loops.md):
+  # 32 epochs with lighting 0.2 reach val mAP50 0.673 against 0.324 for 16 epochs without it (849 s CPU, within
+  # the ~15 CPU-minute budget); 16 epochs with lighting 0.4 and both flips gave 0.285.
+  lighting: 0.2
   generate_size: small
   dataset_yaml: ${paths.data_dir}/objects_small/dataset.yaml
 
@@ -38,5 +38,5 @@ callbacks:
     warmup_steps: 200
 
 trainer:
-  max_epochs: 16
+  max_epochs: 32
   num_sanity_val_steps: 0
