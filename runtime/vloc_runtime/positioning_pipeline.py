@@ -129,8 +129,7 @@ def _locate(pipeline: PositioningPipeline, observations, context, times: tuple) 
 def run_sequential(pipeline: PositioningPipeline, images: Iterable[np.ndarray]) -> Iterator[FrameResult]:
     """Each image through all five stages, one after the other, on the calling thread."""
     for image_bgr in images:
-        observations, context, times = _detect(pipeline, image_bgr)
-        yield _locate(pipeline, observations, context, times)
+        yield _whole_frame(pipeline, image_bgr)
 
 
 class _Failure:
