@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 import bench_lightv8n  # noqa: E402
 
 
-# Each exports two networks and runs onnxruntime: end-to-end runs of the script (tens of seconds).
+# Each exports the networks and runs onnxruntime: end-to-end runs of the script (tens of seconds).
 @pytest.mark.slow
 def test_ratio_writes_both_models_with_the_goal_figures(tmp_path):
     out = tmp_path / "ratio.json"
@@ -20,13 +20,16 @@ def test_ratio_writes_both_models_with_the_goal_figures(tmp_path):
     run = json.loads(out.read_text())["runs"][-1]
     assert run["mode"] == "ratio" and run["threads"] == 1 and len(run["load_average_1_5_15min_before"]) == 3
     rows = {row["model"]: row for row in run["results"]}
-    assert set(rows) == {"yolov8n", "lightv8n"}
+    assert set(rows) == {"yolov8n", "lightv8n", "lightv8n_single_ghost"}
     assert rows["yolov8n"]["ratio_of_medians"] == 1.0 and rows["yolov8n"]["gflops_ratio"] == 1.0
     light = rows["lightv8n"]
     assert light["params_ratio"] == pytest.approx(0.27, abs=0.01)  # REFERENCE.md: params -72 % (ours -73 %)
     assert light["gflops_ratio"] == pytest.approx(light["gflops"] / rows["yolov8n"]["gflops"], abs=1e-3)
     assert 0.5 < light["gflops_ratio"] < 0.7
     assert light["ort_ms_median"] > 0 and light["ratio_of_medians"] > 0
+    # one GhostConv per head branch: fewer FLOPs and parameters than the paper's two
+    single = rows["lightv8n_single_ghost"]
+    assert single["gflops_ratio"] < light["gflops_ratio"] and single["params_ratio"] < light["params_ratio"]
     # a second run appends, so repeats keep their load averages side by side
     bench_lightv8n.main(["ratio", "--sizes", "64", "--rounds", "2", "--warmup", "0", "--threads", "1", "--out", str(out)])
     assert len(json.loads(out.read_text())["runs"]) == 2
