@@ -36,6 +36,7 @@ labels' boxes. The JSON names each model file and its ``exported_from`` metadata
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -197,11 +198,8 @@ def bench_run(pipeline: PositioningPipeline, frames: list[np.ndarray], mode: str
     """One mode over ``passes`` passes of the frames: stage percentiles, FPS, CPU per frame, load; and the first pass's poses."""
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
-    if mode == "parallel":
-        def runner(pipeline, images):
-            return run_parallel(pipeline, images, workers=workers)
-    else:
-        runner = run_pipelined if mode == "pipelined" else run_sequential
+    runners = {"sequential": run_sequential, "pipelined": run_pipelined, "parallel": functools.partial(run_parallel, workers=workers)}
+    runner = runners[mode]
     for _ in runner(pipeline, frames[:warmup]):
         pass
     load_before = machine_load()
@@ -404,7 +402,8 @@ def main(argv: list[str] | None = None) -> int:
                     made = "untrained export" if "untrained" in Path(path).name else "export of --ckpt"
                     if row["precision"] == "int8":
                         made = "int8 of an fp32 file above"
-                    source = (row.get("exported_from") or {}).get("ckpt_path") if isinstance(row.get("exported_from"), dict) else None
+                    exported = row.get("exported_from")
+                    source = exported.get("ckpt_path") if isinstance(exported, dict) else None
                     row["model"] = f"{Path(path).name} (made by this script: {made}" + (f" {source})" if source else ")")
             results += rows
     report = {

@@ -40,9 +40,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         pair_sets = loop_closure.parse_pair_sets(args.pairs)
-        rows = loop_closure.siamese_rows(args.runs)
-    except (ValueError, FileNotFoundError, FormatError) as error:
+    except (ValueError, FormatError) as error:
         print(f"table_loop_closure: error: {error}", file=sys.stderr)
+        return 2
+    try:
+        rows = loop_closure.siamese_rows(args.runs)
+    except SystemExit as error:  # tables.gather_runs names the missing path or the file that is not JSON
+        print(error, file=sys.stderr)
         return 2
     if not rows:
         print(f"table_loop_closure: error: no Siamese training run (metrics.json with task siamese) under {', '.join(map(str, args.runs))}", file=sys.stderr)

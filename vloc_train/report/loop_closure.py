@@ -13,7 +13,6 @@ HOG, ORB + RANSAC) have no seed: they are scored once per set, in the same run.
 from __future__ import annotations
 
 import io
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -67,19 +66,12 @@ def parse_pair_sets(specs: Sequence[str]) -> list[NamedPairs]:
 
 def siamese_rows(paths: Sequence[Path]) -> dict[str, tables.RowRuns]:
     """Experiment -> its Siamese training runs under ``paths`` (one per seed; debug runs are not rows)."""
-    names: list[str] = []
-    for path in paths:
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: not found")
-        for file in [path] if path.is_file() else sorted(path.rglob("metrics.json")):
-            try:
-                metrics = json.loads(file.read_text())
-            except json.JSONDecodeError as error:
-                raise ValueError(f"{file}: not valid JSON ({error})") from None
-            experiment = str(metrics.get("experiment", ""))
-            if metrics.get("task") == "siamese" and metrics.get("best_checkpoint") and experiment not in names:
-                names.append(experiment)
-    return tables.gather_runs(paths, [(name, name) for name in names], SCRIPT, merge_suffix="")
+
+    def experiment_of(metrics: dict[str, Any]) -> str:
+        is_run = metrics.get("task") == "siamese" and metrics.get("best_checkpoint")
+        return str(metrics.get("experiment", "")) if is_run else ""
+
+    return tables.gather_runs(paths, [], SCRIPT, merge_suffix="", row_of=experiment_of)
 
 
 def _row_order(name: str, runs: tables.RowRuns) -> tuple[int, str]:

@@ -21,7 +21,7 @@ import math
 import re
 import statistics
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -101,8 +101,6 @@ class RowRuns:
 
 def _row_of(metrics: dict[str, Any], names: dict[str, str], labels: dict[str, str], merge_suffix: str, paper_tag: str) -> str:
     experiment = str(metrics.get("experiment", ""))
-    if _DEBUG_RUN.search(experiment):
-        return ""
     name = experiment.removesuffix(merge_suffix) if merge_suffix else experiment
     if name in names:
         return name
@@ -118,12 +116,15 @@ def gather_runs(
     script: str = "tables",
     merge_suffix: str = "_cpu",
     paper_tag: str = "",
+    row_of: Callable[[dict[str, Any]], str] | None = None,
 ) -> dict[str, RowRuns]:
     """Row name -> its runs among ``paths`` (files or folders, searched recursively), one per seed.
 
     ``rows`` are (experiment name, label) pairs; an experiment named row + ``merge_suffix`` counts as the
     row (pass "" to keep ``_cpu`` runs apart); a run of another name joins a row by its label tag only when
-its tags also hold ``paper_tag`` (when given). Each run carries ``_file``, the file it came from.
+its tags also hold ``paper_tag`` (when given). ``row_of`` (metrics -> row name, "" for none) replaces
+    that matching, for a table whose rows are not known in advance. Debug runs are never rows. Each run
+    carries ``_file``, the file it came from.
     A missing path or a file that is not JSON stops with a message naming it.
     """
     names = dict(rows)
@@ -140,7 +141,9 @@ its tags also hold ``paper_tag`` (when given). Each run carries ``_file``, the f
                 metrics = json.loads(file.read_text())
             except json.JSONDecodeError as error:
                 raise SystemExit(f"{script}: error: {file}: not valid JSON ({error})") from None
-            name = _row_of(metrics, names, labels, merge_suffix, paper_tag)
+            if _DEBUG_RUN.search(str(metrics.get("experiment", ""))):
+                continue
+            name = row_of(metrics) if row_of is not None else _row_of(metrics, names, labels, merge_suffix, paper_tag)
             if name:
                 found.setdefault(name, []).append({**metrics, "_file": str(file), "_mtime": file.stat().st_mtime})
     return {name: _one_run_per_seed(name, runs, script) for name, runs in found.items()}
