@@ -229,3 +229,31 @@ def test_training_samples_are_detect_augment_of_the_resized_images(toy):
         assert torch.equal(image, torch.from_numpy(out[:, :, ::-1].transpose(2, 0, 1).copy()))
         assert np.array_equal(meta["boxes_xyxy"], boxes) and np.array_equal(meta["class_ids"], classes)
         assert np.array_equal(targets[:, 0].numpy(), classes.astype(np.float32))
+
+
+class _NiceOfWorker(torch.utils.data.Dataset):
+    """Each item is the nice value of the process that produced it."""
+
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, index: int) -> int:
+        import os
+
+        return os.nice(0)
+
+
+def test_niced_loader_workers_give_the_same_batches_at_a_lower_priority(toy):
+    import os
+
+    niced = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=1, worker_nice=5, validate=False)
+    plain = DetectionDataModule(str(toy), imgsz=128, batch_size=4, num_workers=0, validate=False)
+    for datamodule in (niced, plain):
+        datamodule.setup("fit")
+    loader = niced.train_dataloader()
+    for (images, targets, _), (expected_images, expected_targets, _) in zip(loader, plain.train_dataloader()):
+        assert torch.equal(images, expected_images) and torch.equal(targets, expected_targets)
+    # the worker runs niced; the training process keeps its priority
+    probe = torch.utils.data.DataLoader(_NiceOfWorker(), num_workers=1, worker_init_fn=loader.worker_init_fn)
+    assert [int(value) for value in probe] == [min(os.nice(0) + 5, 19)] * 2
+    assert plain.train_dataloader().worker_init_fn is None

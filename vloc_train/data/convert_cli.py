@@ -8,12 +8,14 @@ Kinds:
   nordland   Nordland summer/ + winter/ (same file name = same place) -> pairs CSVs
   camvid     CamVid images/ + labels/ (11 classes, 11 = void) -> segmentation set
   dota       DOTA images/ + labelTxt/ (oriented boxes) -> YOLO or COCO (axis-aligned)
+  objects-pairs  a `vloc-data generate objects` set's loop truth -> pairs CSVs per split (Siamese training)
 
 Examples:
   vloc-data convert yolo-coco datasets/markers/dataset.yaml --out datasets/markers/coco
   vloc-data convert nordland ../shared/data/nordland_tiny_64x32 --out datasets/nordland --split 0.8
   vloc-data convert camvid ../shared/data/camvid_segnet_val --out datasets/camvid --test-fraction 0.2
   vloc-data convert dota ../shared/data/aerial_boxes_dota_sahi/dota --out datasets/dota --to coco
+  vloc-data convert objects-pairs datasets/objects_small --out datasets/objects_pairs
 
 Each output is validated afterwards (skip with --no-validate).
 """
@@ -26,8 +28,9 @@ from pathlib import Path
 from vloc_runtime.subcommands import CommandError
 
 from vloc_train.data import convert
+from vloc_train.data.object_pairs import object_loops_to_pairs
 
-KINDS = ("yolo-voc", "voc-yolo", "yolo-coco", "coco-yolo", "nordland", "camvid", "dota")
+KINDS = ("yolo-voc", "voc-yolo", "yolo-coco", "coco-yolo", "nordland", "camvid", "dota", "objects-pairs")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -95,6 +98,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--to", choices=("yolo", "coco"), default="yolo", help="dota: output format (default yolo)"
     )
     group.add_argument("--skip-difficult", action="store_true", help="dota: drop objects marked difficult")
+    group.add_argument("--negatives-per-positive", type=int, default=1,
+                       help="objects-pairs: non-overlapping frames paired with each loop pair's first frame (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the deterministic splits and negatives")
     parser.add_argument("--no-validate", action="store_true", help="do not validate the output")
 
@@ -137,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
                 args.block or 10,
                 args.seed,
             )
+        elif args.kind == "objects-pairs":
+            summary = object_loops_to_pairs(_single(args), args.out, args.negatives_per_positive, args.seed)
         else:
             summary = convert.dota_to_detection(_single(args), args.out, args.to, names, args.skip_difficult)
     except ValueError as error:

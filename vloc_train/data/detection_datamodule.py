@@ -26,8 +26,10 @@ Under DDP the val/test loaders hand each image to exactly one rank
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
+import os
 import time
 from pathlib import Path
 
@@ -69,6 +71,11 @@ def read_bgr(path: Path) -> np.ndarray:
     if image is None:
         raise FormatError(path, "cannot decode image (missing, corrupt or not an image)")
     return image
+
+
+def lower_priority(increment: int, worker_id: int) -> None:
+    """A loader worker's ``worker_init_fn``: raise its nice value by ``increment``."""
+    os.nice(increment)
 
 
 class DetectionDataset(Dataset):
@@ -192,6 +199,9 @@ class DetectionDataModule(L.LightningDataModule):
             from configs/augment/detect.yaml).
         close_mosaic: mosaic off for the last N epochs (the module calls :meth:`set_epoch`).
         lighting: probability of DetectAugment's changed-visit look (object-loop sets; default 0 = off).
+        worker_nice: raise the loader workers' nice value by this much (0: same priority as training). On a
+            machine with as many cores as torch threads, a worker at the training threads' priority takes a core
+            from them mid-step; niced, it runs in the gaps where the step is single-threaded.
         cache: keep the resized training images in RAM (decoded once at setup; shared by forked workers).
         cache_max_bytes: the cache's budget; images past it are decoded on use (see the module docstring for sizes).
         validate: run ``vloc_train.data.validate`` first and refuse data that fails it.
@@ -209,6 +219,7 @@ class DetectionDataModule(L.LightningDataModule):
         batch_size: int = 8,
         eval_batch_size: int | None = None,
         num_workers: int = 2,
+        worker_nice: int = 0,
         mosaic: float = 1.0,
         close_mosaic: int = 10,
         random_scale: float = 0.5,
@@ -311,6 +322,7 @@ class DetectionDataModule(L.LightningDataModule):
         return DataLoader(
             self.datasets[split], batch_size=self.hparams.batch_size if shuffle else (self.hparams.eval_batch_size or self.hparams.batch_size),
             shuffle=shuffle, sampler=sampler, num_workers=workers, persistent_workers=workers > 0, collate_fn=collate_detection,
+            worker_init_fn=functools.partial(lower_priority, self.hparams.worker_nice) if workers and self.hparams.worker_nice else None,
             generator=torch.Generator().manual_seed(self.hparams.seed) if shuffle else None, drop_last=False,
         )  # fmt: skip
 
