@@ -28,3 +28,33 @@ def test_per_class_f1_thresholds_by_hand():
     # 0.6 < t <= 0.9 -> 1 of 1: 2/3. Best 0.8 at the highest grid threshold <= 0.3.
     assert chosen["kiosk"] == (pytest.approx(0.3), pytest.approx(0.8))
     assert chosen["tree"][1] == 0.0  # never detected: F1 0, the class would be dropped
+
+
+def _table_json(folder: Path, recalls: list[float], split: str = "test") -> Path:
+    import json
+
+    rows = [{"boxes": "detector", "dynamic": "with", "lighting": lighting, "method": "siamese", "queries": 20,
+             "positives": 20, "precision": 1.0, "recall": 0.1, "max_recall_at_full_precision": recall, "pr_auc": 0.5}
+            for lighting, recall in zip(("same", "changed"), recalls)]
+    folder.mkdir()
+    (folder / "object_loops.json").write_text(json.dumps({"split": split, "dataset": "d", "detector": f"{folder.name}.onnx",
+                                                          "siamese": "s.onnx", "rows": rows}))
+    return folder
+
+
+def test_seed_table_is_the_mean_and_sample_std_of_the_runs(tmp_path):
+    import object_loop_seeds
+
+    runs = [_table_json(tmp_path / f"s{i}", [0.5 + 0.05 * i, 0.3 * i]) for i in range(3)]
+    assert object_loop_seeds.main([*map(str, runs), "--out", str(tmp_path / "t.md")]) == 0
+    text = (tmp_path / "t.md").read_text()
+    changed = [0.0, 0.3, 0.6]
+    assert f"| detector | with | changed | siamese | 1.000 ± 0.000 | 0.100 ± 0.000 | {np.mean(changed):.3f} ± {np.std(changed, ddof=1):.3f} |" in text
+    assert "| detector | with | same | siamese | 1.000 ± 0.000 | 0.100 ± 0.000 | 0.550 ± 0.050 | 0.500 ± 0.000 | 20/20 |" in text
+    # another split, or a run with a row the others lack, is refused
+    other = _table_json(tmp_path / "other", [0.5, 0.5], split="val")
+    with pytest.raises(SystemExit, match="other.*scores d:val"):
+        object_loop_seeds.main([str(runs[0]), str(other), "--out", str(tmp_path / "u.md")])
+    short = _table_json(tmp_path / "short", [0.5])
+    with pytest.raises(SystemExit, match="differ in their rows, e.g. detector / with / changed / siamese"):
+        object_loop_seeds.main([str(runs[0]), str(short), "--out", str(tmp_path / "u.md")])
