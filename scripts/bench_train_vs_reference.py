@@ -148,14 +148,14 @@ def measured(epochs: list[dict]) -> float:
     return float(statistics.median(timed))
 
 
-def run_vloc(args: argparse.Namespace, images: int | None, workdir: Path) -> dict:
+def run_vloc(args: argparse.Namespace, images: int | None, workdir: Path, extra: list[str] = ()) -> dict:
     timing = workdir / "step_times.json"
     command = [
         sys.executable, "-m", "vloc_train.cli.train", f"experiment={args.experiment}", f"data.dataset_yaml={args.data.resolve()}",
         f"data.imgsz={args.imgsz}", f"model.imgsz={args.imgsz}", f"data.batch_size={args.batch}", f"data.num_workers={args.workers}",
         f"trainer.max_epochs={args.epochs}", "data.close_mosaic=0", "test=false", "++trainer.limit_val_batches=0", "logger=csv",
         f"hydra.run.dir={workdir / 'run'}", "+callbacks.step_timer._target_=vloc_train.lit.step_timing.StepTimer",
-        f"+callbacks.step_timer.out={timing}", *([f"data.max_images={images}"] if images else []), *args.vloc_overrides,
+        f"+callbacks.step_timer.out={timing}", *([f"data.max_images={images}"] if images else []), *args.vloc_overrides, *extra,
     ]  # fmt: skip
     started = time.perf_counter()
     finished = subprocess.run(command, cwd=REPO, env=thread_env(args.threads), capture_output=True, text=True)
@@ -194,12 +194,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--images", type=int, default=None, help="train on the first N training images only (both sides; default all)")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved rounds (vloc and reference once each)")
     parser.add_argument("--out", type=Path, default=None, help="write the JSON here (default: stdout)")
+    parser.add_argument("--variant", default=None,
+                        help="a second vloc side with these extra overrides (space-separated k=v), timed in every round beside "
+                             "the first, e.g. --variant 'data.worker_nice=10': an A/B on the same machine state")
     parser.add_argument("vloc_overrides", nargs="*", help="extra vloc-train overrides (k=v), e.g. data.cache=false")
     args = parser.parse_args(argv)
     ensure_dataset(args.data)
     available, reference_note = reference_available(args.reference_python)
     if not available:
         print(f"reference skipped: {reference_note} (install ultralytics into a separate environment and pass --reference-python)", file=sys.stderr)
+    variant = args.variant.split() if args.variant else []
     rounds = []
     with tempfile.TemporaryDirectory(prefix="vloc_vs_reference_") as scratch:
         scratch_dir = Path(scratch)
@@ -209,15 +213,17 @@ def main(argv: list[str] | None = None) -> int:
             data_yaml, train_count = reference_dataset(args.data, scratch_dir / "reference_data")
             fraction = min(1.0, args.images / train_count) if args.images else 1.0
         for index in range(args.rounds):
-            order = ["vloc", "reference"] if index % 2 == 0 else ["reference", "vloc"]
-            row: dict = {"round": index, "order": order if available else ["vloc"]}
-            for side in order:
-                if side == "reference" and not available:
-                    continue
+            order = ["vloc", *(["variant"] if variant else []), "reference"]
+            order = order if index % 2 == 0 else order[::-1]
+            row: dict = {"round": index, "order": [side for side in order if available or side != "reference"]}
+            for side in row["order"]:
                 workdir = scratch_dir / f"{side}_{index}"
                 workdir.mkdir()
                 load = os.getloadavg()[0]
-                result = run_vloc(args, args.images, workdir) if side == "vloc" else run_reference(args, data_yaml, fraction, workdir)
+                if side == "reference":
+                    result = run_reference(args, data_yaml, fraction, workdir)
+                else:
+                    result = run_vloc(args, args.images, workdir, variant if side == "variant" else [])
                 row[side] = {"load_average_1min_before": round(load, 2), **result}
                 print(f"round {index} {side}: {result['images_per_s']:.2f} images/s (load {load:.1f})", file=sys.stderr)
             rounds.append(row)
@@ -225,19 +231,28 @@ def main(argv: list[str] | None = None) -> int:
     report: dict = {
         "settings": {"experiment": args.experiment, "data": str(args.data), "images": args.images, "imgsz": args.imgsz, "batch": args.batch,
                      "threads": args.threads, "workers": args.workers, "epochs": args.epochs, "timed_epochs": max(args.epochs - 1, 1),
-                     "rounds": args.rounds, "amp": False, "mosaic_all_epochs": True, "vloc_overrides": args.vloc_overrides},
+                     "rounds": args.rounds, "amp": False, "mosaic_all_epochs": True, "vloc_overrides": args.vloc_overrides,
+                     "variant_overrides": variant},
         "machine": {"cpu": cpu_model(), "cpu_count": os.cpu_count(), "load_average_at_end": [round(v, 2) for v in os.getloadavg()],
                     "python": platform.python_version()},
         "vloc_images_per_s_median": round(vloc_median, 3),
         "reference": {"skipped": not available, "note": reference_note, "python": args.reference_python},
         "rounds": rounds,
     }  # fmt: skip
+    if variant:
+        variant_median = statistics.median(row["variant"]["images_per_s"] for row in rounds)
+        report.update(variant_images_per_s_median=round(variant_median, 3), variant_over_vloc=round(variant_median / vloc_median, 3),
+                      variant_over_vloc_per_round=[round(row["variant"]["images_per_s"] / row["vloc"]["images_per_s"], 3) for row in rounds])  # fmt: skip
+        print(f"variant {' '.join(variant)}: {variant_median:.2f} images/s, {variant_median / vloc_median:.3f}x vloc", file=sys.stderr)
     if available:
         reference_median = statistics.median(row["reference"]["images_per_s"] for row in rounds)
         ratio = vloc_median / reference_median
         report.update(reference_images_per_s_median=round(reference_median, 3), ratio_of_medians=round(ratio, 3), goal_ratio=GOAL_RATIO,
                       goal_met=ratio >= GOAL_RATIO,
                       ratio_per_round=[round(row["vloc"]["images_per_s"] / row["reference"]["images_per_s"], 3) for row in rounds])  # fmt: skip
+        if variant:
+            report.update(variant_ratio_of_medians=round(variant_median / reference_median, 3),
+                          variant_goal_met=variant_median / reference_median >= GOAL_RATIO)
         print(f"vloc {vloc_median:.2f} images/s, reference {reference_median:.2f}: ratio {ratio:.3f} (goal {GOAL_RATIO})", file=sys.stderr)
     else:
         report.update(ratio_of_medians=None, goal_ratio=GOAL_RATIO, goal_met=None)

@@ -11,6 +11,9 @@ imgsz: 640
 batch_size: 8
 eval_batch_size: 16
 num_workers: 2
+# Raise the loader workers' nice value by this much: with as many cores as torch threads, niced workers run
+# in the step's single-threaded gaps instead of taking a core from the training threads (docs/training_speed.md).
+worker_nice: 0
 # Training augmentation: the values live in configs/augment/detect.yaml (cfg.augment, loaded by
 # the defaults above); these keys hand them to the datamodule, which builds
 # vloc_train.data.augment.DetectAugment from them. Override augment.X (or data.X) to change one.

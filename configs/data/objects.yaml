@@ -10,6 +10,9 @@ imgsz: 640
 batch_size: 8
 eval_batch_size: 16
 num_workers: 2
+# Raise the loader workers' nice value by this much: with as many cores as torch threads, niced workers run
+# in the step's single-threaded gaps instead of taking a core from the training threads (docs/training_speed.md).
+worker_nice: 0
 mosaic: ${augment.mosaic}
 close_mosaic: 10
 random_scale: ${augment.random_scale}

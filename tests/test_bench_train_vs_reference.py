@@ -1,0 +1,32 @@
+"""scripts/bench_train_vs_reference.py without a reference: vloc timed alone, and the A/B variant beside it."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from detection_toy import make_toy_yolo_dataset
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+import bench_train_vs_reference  # noqa: E402
+
+
+# Two real vloc-train runs of 2 epochs on 8 tiny images (about half a minute each).
+@pytest.mark.slow
+def test_variant_runs_beside_vloc_and_the_reference_is_skipped(tmp_path, capsys):
+    data = make_toy_yolo_dataset(tmp_path / "toy", {"train": 8, "val": 2})
+    out = tmp_path / "bench.json"
+    assert bench_train_vs_reference.main([
+        "--reference-python", str(tmp_path / "no_python"), "--data", str(data), "--imgsz", "64", "--batch", "4",
+        "--threads", "1", "--workers", "1", "--epochs", "2", "--rounds", "1", "--variant", "data.worker_nice=5",
+        "--out", str(out), "model.num_classes=3"]) == 0  # fmt: skip
+    assert "reference skipped" in capsys.readouterr().err
+    report = json.loads(out.read_text())
+    assert report["reference"]["skipped"] and report["ratio_of_medians"] is None
+    assert report["settings"]["variant_overrides"] == ["data.worker_nice=5"]
+    (row,) = report["rounds"]
+    assert row["order"] == ["vloc", "variant"]
+    assert row["variant"]["command"].endswith("model.num_classes=3 data.worker_nice=5") and "worker_nice" not in row["vloc"]["command"]
+    assert report["variant_over_vloc"] == pytest.approx(row["variant"]["images_per_s"] / row["vloc"]["images_per_s"], abs=1e-3)
