@@ -45,6 +45,7 @@ from vloc_runtime.subcommands import CommandError
 from vloc_train.data.augment import DetectAugment, sample_rng, yolo_boxes
 from vloc_train.data.distributed import evaluation_sampler
 from vloc_train.data.formats.yolo import read_yolo_dataset
+from vloc_train.data.loaders import worker_context
 
 log = logging.getLogger(__name__)
 MAX_STRIDE = 32  # the largest stride of every detector here; image sizes must be a multiple
@@ -323,6 +324,7 @@ class DetectionDataModule(L.LightningDataModule):
             self.datasets[split], batch_size=self.hparams.batch_size if shuffle else (self.hparams.eval_batch_size or self.hparams.batch_size),
             shuffle=shuffle, sampler=sampler, num_workers=workers, persistent_workers=workers > 0, collate_fn=collate_detection,
             worker_init_fn=functools.partial(lower_priority, self.hparams.worker_nice) if workers and self.hparams.worker_nice else None,
+            multiprocessing_context=worker_context(workers),
             generator=torch.Generator().manual_seed(self.hparams.seed) if shuffle else None, drop_last=False,
         )  # fmt: skip
 

@@ -24,6 +24,7 @@ from vloc_runtime.embedding import prepare_image
 from vloc_runtime.formats import FormatError
 
 from vloc_train.data.augment import PairAugment
+from vloc_train.data.loaders import worker_context
 
 log = logging.getLogger(__name__)
 
@@ -262,6 +263,7 @@ class PairDataModule(L.LightningDataModule):
             drop_last=train and len(dataset) > batch_size,
             num_workers=self.hparams.num_workers,
             persistent_workers=self.hparams.num_workers > 0,
+            multiprocessing_context=worker_context(self.hparams.num_workers),
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -32,6 +32,7 @@ from vloc_runtime.embedding import prepare_image
 from vloc_runtime.formats import FormatError
 
 from vloc_train.data.augment import build_augment
+from vloc_train.data.loaders import worker_context
 from vloc_train.data.pairs_datamodule import PairDataModule, read_image
 from vloc_train.data.places import PlaceBatchSampler, PlaceViews, places_from_pairs
 
@@ -156,6 +157,7 @@ class PlaceDataModule(PairDataModule):
             batch_sampler=sampler,
             num_workers=self.hparams.num_workers,
             persistent_workers=self.hparams.num_workers > 0,
+            multiprocessing_context=worker_context(self.hparams.num_workers),
             collate_fn=collate_places,
         )
 

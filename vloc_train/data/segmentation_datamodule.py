@@ -31,6 +31,7 @@ from vloc_train.data.augment import SegmentAugment, sample_rng
 from vloc_train.data.distributed import evaluation_sampler
 from vloc_train.data.formats.masks import SegmentationDataset, read_mask, read_segmentation_dataset
 from vloc_train.data.formats.yolo import label_path_for, read_yolo_labels
+from vloc_train.data.loaders import worker_context
 
 log = logging.getLogger(__name__)
 
@@ -250,7 +251,8 @@ class SegmentationDataModule(L.LightningDataModule):
                           collate_fn=collate_segmentation, generator=generator,
                           # a lone last training sample breaks BatchNorm on PSPNet's 1x1 pooled map
                           drop_last=shuffle and len(self.samples[split]) % batch == 1,
-                          persistent_workers=self.hparams.num_workers > 0)
+                          persistent_workers=self.hparams.num_workers > 0,
+                          multiprocessing_context=worker_context(self.hparams.num_workers))
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", True)
