@@ -23,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from vloc_train.lit.base import check_checkpoint_task, read_checkpoint
 from vloc_train.run import errors, provenance, results, spine
+from vloc_train.run.run_lock import claim_run_dir
 
 log = logging.getLogger("vloc_train.train")
 CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "logger", "callbacks", "debug", "hparams_search", "hydra")
@@ -30,6 +31,13 @@ CHOICE_GROUPS = ("experiment", "model", "data", "task", "trainer", "logger", "ca
 
 def train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     """Fit and test as configured; returns (metrics.json content, built objects)."""
+    if rank_zero_only.rank != 0:
+        return _train(cfg)
+    with claim_run_dir(Path(cfg.paths.output_dir)):
+        return _train(cfg)
+
+
+def _train(cfg: DictConfig) -> tuple[dict[str, Any], dict[str, Any]]:
     started, cpu_started = time.perf_counter(), provenance.cpu_seconds()
     spine.log_lightning_to_file()
     L.seed_everything(cfg.seed, workers=True)
