@@ -351,6 +351,20 @@ class Marker:
         return np.vstack([self.corners_world(), self.center])
 
 
+def read_csv_rows(path: str | os.PathLike, columns: Sequence[str], what: str) -> list[tuple[int, dict[str, str]]]:
+    """(line number, row) of a headed CSV that must exist (``what``: what the file is, for the error)
+    and name every one of ``columns``."""
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, f"{what} not found")
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        missing = [c for c in columns if c not in (reader.fieldnames or [])]
+        if missing:
+            raise FormatError(path, f"missing column(s) {', '.join(missing)}", 1)
+        return list(enumerate(reader, start=2))
+
+
 def read_markers_csv(path: str | os.PathLike) -> dict[int, Marker]:
     """Read a marker map; refuses missing columns, bad numbers, non-positive sizes and duplicate ids."""
     path = Path(path)

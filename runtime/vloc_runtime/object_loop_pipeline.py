@@ -20,7 +20,6 @@ when nothing is declared), recall = right / positives.
 
 from __future__ import annotations
 
-import csv
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ import cv2
 import numpy as np
 
 from vloc_runtime.errors import InputError
-from vloc_runtime.formats import FormatError
+from vloc_runtime.formats import FormatError, read_csv_rows
 from vloc_runtime.object_loop import (
     FrameObjects,
     fused_similarity,
@@ -93,20 +92,12 @@ class LoopTruth:
 
 def read_loop_truth(path: Path) -> LoopTruth:
     """``image,reference,footprint_iou,loop`` CSV (names are file names); keeps the rows with loop 1."""
-    path = Path(path)
-    if not path.is_file():
-        raise FormatError(path, "loop truth file not found")
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [c for c in ("image", "reference", "loop") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FormatError(path, f"missing column(s) {', '.join(missing)}", 1)
-        pairs = set()
-        for number, row in enumerate(reader, start=2):
-            if row["loop"] not in ("0", "1"):
-                raise FormatError(path, f"loop must be 0 or 1, got {row['loop']!r}", number)
-            if row["loop"] == "1":
-                pairs.add((Path(row["image"]).name, Path(row["reference"]).name))
+    pairs = set()
+    for number, row in read_csv_rows(path, ("image", "reference", "loop"), "loop truth file"):
+        if row["loop"] not in ("0", "1"):
+            raise FormatError(path, f"loop must be 0 or 1, got {row['loop']!r}", number)
+        if row["loop"] == "1":
+            pairs.add((Path(row["image"]).name, Path(row["reference"]).name))
     return LoopTruth(frozenset(pairs))
 
 

@@ -16,13 +16,12 @@ Image paths are written relative to the output folder; the set's images are not 
 
 from __future__ import annotations
 
-import csv
 import os
 from pathlib import Path
 
 import numpy as np
 import yaml
-from vloc_runtime.formats import FormatError, atomic_write_text
+from vloc_runtime.formats import FormatError, atomic_write_text, read_csv_rows
 
 from vloc_train.data.convert import ConversionSummary
 from vloc_train.data.formats.pairs import write_pairs_csv
@@ -32,35 +31,24 @@ SPLITS = ("train", "val", "test")
 
 def _read_visits(dataset: Path) -> dict[str, dict[str, str]]:
     """``<split>/<file name>`` -> its visits.csv row."""
-    path = dataset / "visits.csv"
-    if not path.is_file():
-        raise FormatError(path, "visits file not found (expected an objects set from `vloc-data generate objects`)")
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [c for c in ("split", "image", "lighting") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FormatError(path, f"missing column(s) {', '.join(missing)}", 1)
-        return {f"{row['split']}/{Path(row['image']).name}": row for row in reader}
+    rows = read_csv_rows(dataset / "visits.csv", ("split", "image", "lighting"),
+                         "visits file (expected an objects set from `vloc-data generate objects`)")
+    return {f"{row['split']}/{Path(row['image']).name}": row for _, row in rows}
 
 
 def _read_overlaps(path: Path, frames: set[str]) -> tuple[set[tuple[str, str]], set[tuple[str, str]]]:
     """(loop pairs, every listed pair), unordered (sorted names); every name must be a frame of the split."""
     loops, listed = set(), set()
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        missing = [c for c in ("image", "reference", "loop") if c not in (reader.fieldnames or [])]
-        if missing:
-            raise FormatError(path, f"missing column(s) {', '.join(missing)}", 1)
-        for number, row in enumerate(reader, start=2):
-            names = tuple(sorted((Path(row["image"]).name, Path(row["reference"]).name)))
-            unknown = [n for n in names if n not in frames]
-            if unknown:
-                raise FormatError(path, f"{unknown[0]} is not a frame of this split in visits.csv", number)
-            if row["loop"] not in ("0", "1"):
-                raise FormatError(path, f"loop must be 0 or 1, got {row['loop']!r}", number)
-            listed.add(names)
-            if row["loop"] == "1":
-                loops.add(names)
+    for number, row in read_csv_rows(path, ("image", "reference", "loop"), "loop truth file"):
+        names = tuple(sorted((Path(row["image"]).name, Path(row["reference"]).name)))
+        unknown = [n for n in names if n not in frames]
+        if unknown:
+            raise FormatError(path, f"{unknown[0]} is not a frame of this split in visits.csv", number)
+        if row["loop"] not in ("0", "1"):
+            raise FormatError(path, f"loop must be 0 or 1, got {row['loop']!r}", number)
+        listed.add(names)
+        if row["loop"] == "1":
+            loops.add(names)
     return loops, listed
 
 
@@ -78,8 +66,6 @@ def object_loops_to_pairs(
     summary = ConversionSummary(out_dir)
     for split in SPLITS:
         truth = source / "loop_truth" / f"{split}.csv"
-        if not truth.is_file():
-            raise FormatError(truth, "loop truth file not found")
         frames = sorted(key.split("/", 1)[1] for key in visits if key.startswith(f"{split}/"))
         if len(frames) < 2:
             raise FormatError(source / "visits.csv", f"{len(frames)} frame(s) in split {split!r}; need at least 2")
