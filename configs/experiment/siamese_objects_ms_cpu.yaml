@@ -2,7 +2,8 @@
 # A Siamese YOLOv5n for the objects world (seed 001's object-level loop closure): the multi-similarity
 # recipe of siamese_nordland_ms_cpu on the world's training places (configs/data/places_objects.yaml:
 # 16 places x 3 visits per batch, the visits' own lighting changes plus the real-change augmentation).
-# It is the Siamese half of the fused object loop (docs/object_loops.md has its cost and figures).
+# It is the Siamese half of the fused object loop: 176 s CPU, objects pairs test ROC AUC 0.918 (seed 0;
+# docs/object_loops.md). siamese_objects_2worlds_ms_cpu adds a second world and does much better there.
 #   vloc-data convert objects-pairs datasets/objects_small --out datasets/objects_pairs
 #   vloc-train experiment=siamese_objects_ms_cpu
 #   python scripts/object_loop_table.py --detector <detector>.onnx --siamese <run>/siamese_objects_ms_cpu.onnx
