@@ -3,7 +3,8 @@
 # set's loop truth first (splits are the set's own: 70 / 10 / 20 places):
 #   vloc-data generate objects --size small --out datasets/objects_small
 #   vloc-data convert objects-pairs datasets/objects_small --out datasets/objects_pairs
-# A place is a connected set of loop pairs (a place's visits, map, same light and changed light).
+# A place is a connected set of loop pairs: a place's visits (map, same light, changed light), joined with
+# neighbouring places whose views overlap (objects_small's 70 training places make 32 such groups).
 defaults:
   - places_synthetic
   - _self_

@@ -31,6 +31,6 @@ model:
   bn_momentum: 0.1
 
 trainer:
-  # 70 training places = 4 batches an epoch.
+  # 70 training places join into 32 place groups (overlapping views of neighbouring places): 2 batches an epoch.
   max_epochs: 100
   num_sanity_val_steps: 0
