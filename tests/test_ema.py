@@ -45,3 +45,52 @@ def test_foreach_update_is_the_decayed_average_and_follows_in_place_weight_chang
     assert int(ema.average["body.1.num_batches_tracked"]) == 5
     # the average is its own storage, not the module's
     assert not torch.equal(ema.average["body.0.weight"], module.body[0].weight.detach())
+
+
+class WithThreshold(ConvBN):
+    ema_carried_buffers = ("threshold",)
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.register_buffer("threshold", torch.tensor(float("nan"), dtype=torch.float64))
+
+
+def test_carried_buffers_are_not_averaged_and_keep_what_validation_chose():
+    """A NaN threshold lerped into the average would stay NaN forever; validation's choice must survive the swap."""
+    torch.manual_seed(0)
+    module = WithThreshold()
+    ema = EMA(decay=0.9, warmup_steps=1)
+    ema.on_fit_start(None, module)
+    for step in range(3):
+        with torch.no_grad():
+            for parameter in module.parameters():
+                parameter.add_(1.0)
+        ema.on_train_batch_end(None, module, None, None, step)
+    raw_weight = module.body[0].weight.detach().clone()
+    ema._swap_in_average(module)
+    assert not torch.equal(module.body[0].weight, raw_weight)  # validation sees the average
+    module.threshold.fill_(0.75)  # what the validation epoch chooses
+    ema._swap_out_average(module)
+    assert torch.equal(module.body[0].weight, raw_weight)
+    assert float(module.threshold) == 0.75 and float(ema.average["threshold"]) == 0.75
+    checkpoint = {"state_dict": {}}
+    ema.on_save_checkpoint(None, module, checkpoint)
+    assert float(checkpoint["state_dict"]["threshold"]) == 0.75
+    # Later updates leave the carried value alone while the weights keep moving.
+    ema.on_train_epoch_start(None, module)
+    ema.on_train_batch_end(None, module, None, None, 3)
+    assert float(ema.average["threshold"]) == 0.75
+
+
+def test_without_carrying_a_nan_threshold_poisons_the_average():
+    """The failure the carried buffers prevent (the same steps on a module that does not declare them)."""
+    torch.manual_seed(0)
+    module = WithThreshold()
+    module.ema_carried_buffers = ()
+    ema = EMA(decay=0.9, warmup_steps=1)
+    ema.on_fit_start(None, module)
+    ema.on_train_batch_end(None, module, None, None, 0)
+    ema._swap_in_average(module)
+    module.threshold.fill_(0.75)
+    ema._swap_out_average(module)
+    assert math.isnan(float(ema.average["threshold"]))

@@ -256,13 +256,27 @@ def test_per_class_thresholds_filter_each_class_and_round_trip():
         SemanticLibrary("lib", ("chair",), ("person",), 0.5, {}, {"chair": 1.5})
 
 
-def test_batched_iou_is_box_iou_per_key_frame():
+def test_paired_iou_is_box_iou_of_each_pair():
     from vloc_runtime.detection import box_iou
-    from vloc_runtime.object_loop import _batched_iou
+    from vloc_runtime.object_loop import _paired_iou
 
     rng = np.random.default_rng(9)
     corners = rng.uniform(0, 100, (6, 5, 2))
     boxes_a = np.concatenate([corners, corners + rng.uniform(-5, 40, (6, 5, 2))], axis=-1)  # some degenerate
-    boxes_b = np.concatenate([c := rng.uniform(0, 100, (4, 2)), c + rng.uniform(1, 40, (4, 2))], axis=-1)
-    batched = _batched_iou(boxes_a, boxes_b)
-    assert all(np.array_equal(batched[k], box_iou(boxes_a[k], boxes_b)) for k in range(len(boxes_a)))
+    boxes_b = np.concatenate([c := rng.uniform(0, 100, (5, 2)), c + rng.uniform(1, 40, (5, 2))], axis=-1)
+    paired = _paired_iou(np.moveaxis(boxes_a, -1, 0), boxes_b.T)
+    assert paired.shape == (6, 5)
+    # Bit-equal to the diagonal of the full matrix (pair p = key box p with query box p).
+    assert all(np.array_equal(paired[k], np.diag(box_iou(boxes_a[k], boxes_b))) for k in range(len(boxes_a)))
+    assert (paired == 0).any() and (paired > 0).any()
+
+
+def test_same_class_pairs_cover_exactly_the_same_class_blocks():
+    from vloc_runtime.object_loop import _SameClassPairs
+
+    key = {"bench": slice(0, 2), "car": slice(2, 3), "tree": slice(3, 6)}
+    query = {"bench": slice(0, 3), "tree": slice(3, 5), "sign": slice(5, 6)}
+    pairs = _SameClassPairs.of(key, query)
+    expected = [(r, c) for r in range(0, 2) for c in range(0, 3)] + [(r, c) for r in range(3, 6) for c in range(3, 5)]
+    assert list(zip(pairs.rows.tolist(), pairs.columns.tolist())) == expected
+    assert pairs.runs == ((0, 2, 3), (6, 3, 2))

@@ -121,7 +121,34 @@ def test_pool_grid_keeps_where_a_feature_is() -> None:
         EmbeddingHead(8, 16, pool_grid=(0, 2))
 
 
-def test_pool_grid_model_exports_and_the_runtime_embeds_alike(tmp_path) -> None:
+def test_gem_pooling_is_the_generalised_mean_and_the_linear_head_spans_both_signs() -> None:
+    from vloc_train.models.siamese import EmbeddingHead, GeneralizedMeanPool
+
+    torch.manual_seed(0)
+    features = torch.rand(2, 4, 3, 5) + 0.01
+    gem = GeneralizedMeanPool((1, 1))
+    assert float(gem.p) == 3.0 and gem.p.requires_grad
+    with torch.no_grad():
+        expected = features.pow(3).mean(dim=(2, 3), keepdim=True).pow(1 / 3)
+        torch.testing.assert_close(gem(features), expected)
+        gem.p.fill_(1.0)
+        torch.testing.assert_close(gem(features), features.mean(dim=(2, 3), keepdim=True))
+        gem.p.fill_(60.0)  # towards the maximum
+        torch.testing.assert_close(gem(features), features.amax(dim=(2, 3), keepdim=True), atol=0.05, rtol=0)
+    paper, linear = EmbeddingHead(4, 32).eval(), EmbeddingHead(4, 32, activation="none").eval()
+    with torch.no_grad():
+        assert float(paper(features).min()) > 0  # the sigmoid's positive orthant
+        assert float(linear(features).min()) < 0
+        linear.linear.load_state_dict(paper.linear.state_dict())
+        torch.testing.assert_close(torch.sigmoid(linear(features)), paper(features))
+    with pytest.raises(ValueError, match="pooling"):
+        EmbeddingHead(4, 8, pooling="max")
+    with pytest.raises(ValueError, match="activation"):
+        EmbeddingHead(4, 8, activation="relu")
+
+
+@pytest.mark.parametrize("head", [{"pool_grid": [1, 2]}, {"pooling": "gem", "embedding_activation": "none"}])
+def test_pool_grid_model_exports_and_the_runtime_embeds_alike(tmp_path, head) -> None:
     import numpy as np
     from vloc_runtime.embedding import SiameseEmbedder, prepare_image
 
@@ -129,7 +156,7 @@ def test_pool_grid_model_exports_and_the_runtime_embeds_alike(tmp_path) -> None:
     from vloc_train.lit.siamese import SiameseModule
 
     torch.manual_seed(0)
-    module = SiameseModule(yolo_scale="n", embedding_dim=8, input_size=[32, 64], pool_grid=[1, 2], distance="l2_euclidean").eval()
+    module = SiameseModule(yolo_scale="n", embedding_dim=8, input_size=[32, 64], distance="l2_euclidean", **head).eval()
     embedder = SiameseEmbedder(export_onnx(module, tmp_path / "grid.onnx").path)
     images = np.random.default_rng(0).integers(0, 256, (2, 32, 64, 3), dtype=np.uint8)
     batch = torch.from_numpy(np.stack([prepare_image(image, (32, 64)) for image in images]))

@@ -27,6 +27,10 @@ input_size: ${oc.select:data.image_size,224}
 # per_image: each image standardised by its own channel mean/std (illumination invariance);
 # fixed: (x - mean) / std with the values below. Applied inside the network (and the ONNX file).
 input_norm: per_image
+# Head: pooling avg (the paper) | gem (generalised mean, p learnt); embedding_activation sigmoid (the paper)
+# | none (a linear embedding: with l2_euclidean it spreads over the whole unit sphere).
+pooling: avg
+embedding_activation: sigmoid
 mean: null
 std: null
 # The validation threshold maximises: accuracy | f1 | youden

@@ -389,17 +389,46 @@ _RESCORE_MARGIN = 1e-6
 _MAX_PAIRINGS = 120
 
 
-def _batched_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """IoU of (K, N, 4) x (M, 4) xyxy boxes -> (K, N, M): :func:`vloc_runtime.detection.box_iou` per key frame
-    (the same operations on each element, so the same values)."""
-    top_left = np.maximum(boxes_a[:, :, None, :2], boxes_b[None, None, :, :2])
-    bottom_right = np.minimum(boxes_a[:, :, None, 2:], boxes_b[None, None, :, 2:])
-    sides = np.maximum(bottom_right - top_left, 0)
-    intersection = sides[..., 0] * sides[..., 1]
-    sides_a = np.maximum(boxes_a[..., 2:] - boxes_a[..., :2], 0)
-    sides_b = np.maximum(boxes_b[:, 2:] - boxes_b[:, :2], 0)
-    area_a, area_b = sides_a[..., 0] * sides_a[..., 1], sides_b[:, 0] * sides_b[:, 1]
-    return intersection / np.maximum(area_a[:, :, None] + area_b[None, None, :] - intersection, 1e-12)
+def _paired_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """IoU of boxes given coordinate first, (4, K, P) x1 y1 x2 y2 with (4, P), element by element -> (K, P).
+
+    The arithmetic of :func:`vloc_runtime.detection.box_iou` on each pair, so the same values; coordinate-first
+    arrays keep every operation on contiguous (K, P) planes, several times faster than (K, P, 4) slices.
+    """
+    width = np.maximum(np.minimum(boxes_a[2], boxes_b[2]) - np.maximum(boxes_a[0], boxes_b[0]), 0)
+    height = np.maximum(np.minimum(boxes_a[3], boxes_b[3]) - np.maximum(boxes_a[1], boxes_b[1]), 0)
+    intersection = width * height
+    area_a = np.maximum(boxes_a[2] - boxes_a[0], 0) * np.maximum(boxes_a[3] - boxes_a[1], 0)
+    area_b = np.maximum(boxes_b[2] - boxes_b[0], 0) * np.maximum(boxes_b[3] - boxes_b[1], 0)
+    return intersection / np.maximum(area_a + area_b - intersection, 1e-12)
+
+
+@dataclass(frozen=True)
+class _SameClassPairs:
+    """Every same-class (key box, query box) pair of a group and a query layout, flattened.
+
+    ``rows`` / ``columns`` index the group's and the query's class-sorted boxes; ``runs`` holds, per
+    shared class, (offset, rows, columns) of that class's row-major block in the flat order. Only these
+    pairs can ever be assigned, so the IoU of the others (most of a full N x M matrix) is never computed.
+    """
+
+    rows: np.ndarray
+    columns: np.ndarray
+    runs: tuple[tuple[int, int, int], ...]
+
+    @staticmethod
+    def of(group_blocks: dict[str, slice], query_blocks: dict[str, slice]) -> _SameClassPairs:
+        rows, columns, runs, offset = [], [], [], 0
+        for name, block_a in group_blocks.items():
+            block_b = query_blocks.get(name)
+            if block_b is None:
+                continue
+            count_a, count_b = block_a.stop - block_a.start, block_b.stop - block_b.start
+            rows.extend(np.repeat(np.arange(block_a.start, block_a.stop), count_b).tolist())
+            columns.extend(np.tile(np.arange(block_b.start, block_b.stop), count_a).tolist())
+            runs.append((offset, count_a, count_b))
+            offset += count_a * count_b
+        return _SameClassPairs(np.asarray(rows, dtype=np.intp), np.asarray(columns, dtype=np.intp), tuple(runs))
 
 
 @cache
@@ -465,18 +494,35 @@ class _SignatureGroup:
         self.frames: list[FrameObjects] = []
         self._boxes: list[np.ndarray] = []
         self._stacked: np.ndarray | None = None
+        self._coordinates: np.ndarray | None = None
+        self._pairs: dict[tuple[tuple[str, int, int], ...], _SameClassPairs] = {}
 
     def add(self, position: int, objects: FrameObjects) -> None:
         self.positions.append(position)
         self.frames.append(objects)
         self._boxes.append(objects.boxes[objects.class_blocks[0]])
-        self._stacked = None
+        self._stacked = self._coordinates = None
 
     @property
     def boxes(self) -> np.ndarray:
         if self._stacked is None:
             self._stacked = np.stack(self._boxes)
         return self._stacked
+
+    @property
+    def coordinates(self) -> np.ndarray:
+        """The stacked boxes coordinate first, (4, K, N), for :func:`_paired_iou`."""
+        if self._coordinates is None:
+            self._coordinates = np.ascontiguousarray(np.moveaxis(self.boxes, -1, 0))
+        return self._coordinates
+
+    def pairs_with(self, query_blocks: dict[str, slice]) -> _SameClassPairs:
+        """The same-class pairs with a query of this class layout (cached: queries of a signature share it)."""
+        key = tuple((name, block.start, block.stop) for name, block in query_blocks.items())
+        pairs = self._pairs.get(key)
+        if pairs is None:
+            pairs = self._pairs[key] = _SameClassPairs.of(self.blocks, query_blocks)
+        return pairs
 
 
 class _KeyframeIndex:
@@ -636,30 +682,27 @@ def _group_scores(group: _SignatureGroup, query: FrameObjects, align: bool) -> n
     order, query_blocks = query.class_blocks
     query_sorted = query.boxes[order]
     count = len(group.positions)
-    boxes = group.boxes
+    coordinates = group.coordinates
     reference = np.zeros(count, dtype=bool)
     if align:
         matrices, reference = _group_transforms(group, query_sorted, query_blocks)
-        boxes = _warp_boxes(boxes, matrices)
-    ious = _batched_iou(boxes, query_sorted)
+        coordinates = np.moveaxis(_warp_boxes(group.boxes, matrices), -1, 0)
+    pairs = group.pairs_with(query_blocks)
+    ious = _paired_iou(coordinates[:, :, pairs.rows], query_sorted[pairs.columns].T)
     totals = np.zeros(count)
     large_blocks = []
-    singles_a, singles_b = [], []  # classes with one box on both sides: their pair is fixed
-    for name, block_a in group.blocks.items():
-        block_b = query_blocks.get(name)
-        if block_b is None:
+    singles = []  # classes with one box on both sides: their pair is fixed
+    for offset, rows, columns in pairs.runs:
+        if rows == 1 and columns == 1:
+            singles.append(offset)
             continue
-        if block_a.stop - block_a.start == 1 and block_b.stop - block_b.start == 1:
-            singles_a.append(block_a.start)
-            singles_b.append(block_b.start)
-            continue
-        block = ious[:, block_a, block_b]
-        if _pairing_count(*block.shape[1:]) <= _MAX_PAIRINGS:
+        block = ious[:, offset: offset + rows * columns].reshape(count, rows, columns)
+        if _pairing_count(rows, columns) <= _MAX_PAIRINGS:
             totals += _block_optimum(block, maximize=True)[0]
         else:
             large_blocks.append(block)
-    if singles_a:
-        totals += ious[:, singles_a, singles_b].sum(axis=1)
+    if singles:
+        totals += ious[:, singles].sum(axis=1)
     denominator = max(group.size, len(query))
     if large_blocks:
         # An assignment's sum is at most the sum of its rows' (and of its columns') best IoUs.

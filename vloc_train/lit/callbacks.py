@@ -48,6 +48,10 @@ class EMA(L.Callback):
     update is one ``torch._foreach_lerp_`` over lists of the module's tensors and their averages,
     cached once per epoch (no ``state_dict()`` per step, no kernel per tensor); integer buffers
     (BatchNorm's batch counters) are copied.
+
+    Buffers a module names in ``ema_carried_buffers`` are values validation chooses, not weights (the
+    Siamese distance threshold): they are never averaged, and what validation writes into them while
+    the average is swapped in is kept in both the average and the raw weights.
     """
 
     def __init__(self, decay: float = 0.999, warmup_steps: int = 100):
@@ -83,8 +87,9 @@ class EMA(L.Callback):
         """The module's tensors (views sharing the parameters' and buffers' storage) beside their averages."""
         assert self.average is not None
         current = pl_module.state_dict()
-        floating = [name for name, tensor in current.items() if tensor.dtype.is_floating_point]
-        integral = [name for name, tensor in current.items() if not tensor.dtype.is_floating_point]
+        carried = set(getattr(pl_module, "ema_carried_buffers", ()))
+        floating = [name for name, tensor in current.items() if tensor.dtype.is_floating_point and name not in carried]
+        integral = [name for name, tensor in current.items() if not tensor.dtype.is_floating_point and name not in carried]
         self._floating = ([current[name] for name in floating], [self.average[name] for name in floating])
         self._integral = ([current[name] for name in integral], [self.average[name] for name in integral])
 
@@ -109,6 +114,12 @@ class EMA(L.Callback):
 
     def _swap_out_average(self, pl_module: L.LightningModule) -> None:
         if self._raw_backup is not None:
+            assert self.average is not None
+            state = pl_module.state_dict()
+            for name in getattr(pl_module, "ema_carried_buffers", ()):
+                chosen = state[name].detach().clone()
+                self._raw_backup[name] = chosen
+                self.average[name] = chosen.clone()
             pl_module.load_state_dict(self._raw_backup)
             self._raw_backup = None
 

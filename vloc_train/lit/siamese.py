@@ -59,6 +59,9 @@ class SiameseModule(VlocModule):
         mean, std: the "fixed" normalisation (default 0 and 1: plain RGB in [0, 1]).
         pool_grid: [rows, columns] of the head's average pooling, each cell its own features in
             the embedding's linear layer ([1, 1]: the paper's global average).
+        pooling: "avg" (the paper's) or "gem" (generalised mean, p learnt from 3).
+        embedding_activation: "sigmoid" (the paper's) or "none" (a linear embedding; with
+            ``l2_euclidean`` it can use the whole unit sphere, not only the positive orthant).
         threshold_criterion: what the validation threshold maximises (accuracy | f1 | youden).
         bn_momentum: BatchNorm running-statistics momentum for every BN layer (None: the
             backbone's own, 0.03 for YOLO blocks). Short CPU runs need a faster one (e.g. 0.1):
@@ -70,6 +73,8 @@ class SiameseModule(VlocModule):
     monitor = "val/auc_roc"
     monitor_mode = "max"
     runtime_pipeline = "vloc_runtime.embedding:SiameseEmbedder"
+    # Chosen by validation, not learnt: the EMA callback keeps it out of the average.
+    ema_carried_buffers = ("distance_threshold",)
 
     def __init__(
         self,
@@ -94,6 +99,8 @@ class SiameseModule(VlocModule):
         loss: str | dict | None = "contrastive",
         optimizer: str = "sgd",
         pool_grid: list[int] | tuple[int, int] = (1, 1),
+        pooling: str = "avg",
+        embedding_activation: str = "sigmoid",
     ):
         super().__init__()
         self.save_hyperparameters()
@@ -115,7 +122,8 @@ class SiameseModule(VlocModule):
         self.std = list(std) if std is not None else [1.0, 1.0, 1.0]
         if len(pool_grid) != 2:
             raise ValueError(f"pool_grid must be [rows, columns], got {list(pool_grid)}")
-        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale, input_norm, tuple(pool_grid))
+        self.network = SiameseNetwork(backbone, embedding_dim, distance, self.mean, self.std, yolo_scale, input_norm,
+                                      tuple(pool_grid), pooling, embedding_activation)
         if bn_momentum is not None:
             if not 0.0 < bn_momentum <= 1.0:
                 raise ValueError(f"bn_momentum must be in (0, 1], got {bn_momentum}")

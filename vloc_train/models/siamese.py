@@ -105,26 +105,57 @@ def build_backbone(backbone: str | Mapping[str, Any], yolo_scale: str = "s") -> 
     return built
 
 
+POOLINGS = ("avg", "gem")
+ACTIVATIONS = ("sigmoid", "none")
+
+
+class GeneralizedMeanPool(nn.Module):
+    """GeM pooling (Radenović et al. 2018): (mean of x^p over each cell)^(1/p), p learnt from 3.
+
+    p = 1 is average pooling and p -> inf max pooling; learning p lets the head weigh the few
+    strong, distinctive activations of a place above the many weak ones an average dilutes.
+    """
+
+    def __init__(self, grid: tuple[int, int], p: float = 3.0, eps: float = 1e-6):
+        super().__init__()
+        self.grid = grid
+        self.p = nn.Parameter(torch.tensor(float(p)))
+        self.eps = eps
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        pooled = nn.functional.adaptive_avg_pool2d(features.clamp(min=self.eps).pow(self.p), self.grid)
+        return pooled.pow(1.0 / self.p)
+
+
 class EmbeddingHead(nn.Module):
     """The paper's head: AdaptiveAvgPool(1) -> Flatten -> Linear(C, D) -> Sigmoid.
 
     ``pool_grid`` (rows, columns) averages the feature map over a grid of cells instead of one and
     keeps the cells apart in the linear layer, so the embedding knows *where* in the frame a
     feature is (the horizon, the track, a tree line) and not only that it occurs; (1, 1) is the paper's.
+    ``pooling="gem"`` replaces the average by :class:`GeneralizedMeanPool`. ``activation="none"``
+    drops the sigmoid: a sigmoid embedding lives in the positive orthant, so after L2
+    normalisation no two places can be more than 90 degrees apart, which wastes most of the
+    sphere a metric-learning loss could spread them over.
     """
 
-    def __init__(self, in_channels: int, embedding_dim: int = 1000, pool_grid: tuple[int, int] = (1, 1)):
+    def __init__(self, in_channels: int, embedding_dim: int = 1000, pool_grid: tuple[int, int] = (1, 1),
+                 pooling: str = "avg", activation: str = "sigmoid"):
         super().__init__()
         rows, columns = (int(v) for v in pool_grid)
         if rows < 1 or columns < 1:
             raise ValueError(f"pool_grid must be two positive ints (rows, columns), got {list(pool_grid)}")
-        self.pool = nn.AdaptiveAvgPool2d((rows, columns))
+        if pooling not in POOLINGS:
+            raise ValueError(f"unknown pooling {pooling!r}; choose from {', '.join(POOLINGS)}")
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"unknown embedding activation {activation!r}; choose from {', '.join(ACTIVATIONS)}")
+        self.pool = nn.AdaptiveAvgPool2d((rows, columns)) if pooling == "avg" else GeneralizedMeanPool((rows, columns))
         self.flatten = nn.Flatten()
         self.linear = nn.Linear(in_channels * rows * columns, embedding_dim)
-        self.sigmoid = nn.Sigmoid()
+        self.activation = nn.Sigmoid() if activation == "sigmoid" else nn.Identity()
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return self.sigmoid(self.linear(self.flatten(self.pool(features))))
+        return self.activation(self.linear(self.flatten(self.pool(features))))
 
 
 INPUT_NORMS = ("fixed", "per_image")
@@ -168,12 +199,14 @@ class EmbeddingBranch(nn.Module):
         yolo_scale: str = "s",
         input_norm: str = "fixed",
         pool_grid: tuple[int, int] = (1, 1),
+        pooling: str = "avg",
+        activation: str = "sigmoid",
     ):
         super().__init__()
         self.backbone_name = backbone_label(backbone)
         self.normalize = InputNormalize(mean or [0.0, 0.0, 0.0], std or [1.0, 1.0, 1.0], input_norm)
         self.backbone, self.feature_channels = build_backbone(backbone, yolo_scale)
-        self.head = EmbeddingHead(self.feature_channels, embedding_dim, pool_grid)
+        self.head = EmbeddingHead(self.feature_channels, embedding_dim, pool_grid, pooling, activation)
         self.embedding_dim = embedding_dim
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
@@ -207,11 +240,13 @@ class SiameseNetwork(nn.Module):
         yolo_scale: str = "s",
         input_norm: str = "fixed",
         pool_grid: tuple[int, int] = (1, 1),
+        pooling: str = "avg",
+        activation: str = "sigmoid",
     ):
         super().__init__()
         if distance not in DISTANCES:
             raise ValueError(f"unknown distance {distance!r}; choose from {', '.join(DISTANCES)}")
-        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale, input_norm, pool_grid)
+        self.branch = EmbeddingBranch(backbone, embedding_dim, mean, std, yolo_scale, input_norm, pool_grid, pooling, activation)
         self.distance = distance
 
     def embed(self, images: torch.Tensor) -> torch.Tensor:
