@@ -127,7 +127,7 @@ def test_gem_pooling_is_the_generalised_mean_and_the_linear_head_spans_both_sign
     torch.manual_seed(0)
     features = torch.rand(2, 4, 3, 5) + 0.01
     gem = GeneralizedMeanPool((1, 1))
-    assert float(gem.p) == 3.0 and gem.p.requires_grad
+    assert gem.p.item() == 3.0 and gem.p.requires_grad
     with torch.no_grad():
         expected = features.pow(3).mean(dim=(2, 3), keepdim=True).pow(1 / 3)
         torch.testing.assert_close(gem(features), expected)

@@ -105,6 +105,7 @@ class DetectionModule(VlocModule):
         obj_gain: float = 1.0,
         semantic_library: Any = None,
         network: dict[str, Any] | None = None,
+        compile_training: bool = False,
     ):
         super().__init__()
         # The network's constructor as a plain spec (model configs give one; None: the built-in
@@ -134,6 +135,10 @@ class DetectionModule(VlocModule):
         self._eval_images: dict[str, list[tuple[Any, ImageBoxes, ImageBoxes]]] = {}
         self.results: dict[str, DetectionResult] = {}
         self._fill_uninitialized_before: bool | None = None  # torch's setting while a stage runs (setup / teardown)
+        # The training forward through torch.compile (inductor): built on the first training step and held
+        # outside the module tree, so parameter names, checkpoints, EMA and export see the plain network.
+        # Validation, test, predict and export stay eager (no second graph to compile for eval mode).
+        self._compiled_training_forward: list[Any] = []
 
     def forward(self, images: torch.Tensor) -> list[torch.Tensor]:
         return self.model(self.network_input(images))
@@ -243,9 +248,21 @@ class DetectionModule(VlocModule):
         if clip:
             self.clip_gradients(optimizer, gradient_clip_val=clip, gradient_clip_algorithm=gradient_clip_algorithm or "norm")
 
+    def training_forward(self, images: torch.Tensor) -> list[torch.Tensor]:
+        """The network's raw outputs for a training batch: eager, or compiled with ``compile_training``."""
+        if not self.hparams.compile_training:
+            return self.model(images)
+        if not self._compiled_training_forward:
+            # dynamic=False: one specialised graph per batch shape (the epoch's last, smaller batch compiles
+            # once more in the first epoch).
+            log.warning("model.compile_training: the first steps compile the network (minutes on a CPU), and "
+                        "compiled training is not bit-reproducible: two runs of one seed differ in the last digits")
+            self._compiled_training_forward.append(torch.compile(self.model, dynamic=False))
+        return self._compiled_training_forward[0](images)
+
     def training_step(self, batch, batch_index: int) -> torch.Tensor:
         images, targets, _ = batch
-        total, parts = self.criterion(self.model(self.network_input(images)), targets)
+        total, parts = self.criterion(self.training_forward(self.network_input(images)), targets)
         size = images.shape[0]
         self.log("train/loss", total / size, prog_bar=True, on_step=True, on_epoch=True, batch_size=size)
         self.log_dict({f"train/{name}": part for name, part in zip(self.criterion.part_names, parts)}, on_step=False, on_epoch=True, batch_size=size)
