@@ -25,9 +25,10 @@ Options that go beyond the paper, each measured against it (``scripts/object_loo
 
 Speed: :meth:`ObjectLoopDetector.best_match` does not score key frames one by one. A
 :class:`_KeyframeIndex` groups them by signature, finds the comparable groups from the class
-counts in one array operation, and scores a whole group at once (one IoU tensor; per class a
-single box is a max, a few boxes an exhaustive search over the pairings, more an upper bound
-that skips the solver for key frames that cannot win). The near-best key frames are then scored
+counts in one array operation, and scores a whole group at once (the IoU of the same-class box
+pairs only, every key frame in one array; per class a single box is a max, a few boxes an
+exhaustive search over the pairings, more an upper bound that skips the solver for key frames
+that cannot win). The near-best key frames are then scored
 again by :func:`object_similarity`, so decisions and similarities are exactly those of the
 key-frame-by-key-frame rule (:meth:`ObjectLoopDetector.best_match_exhaustive`; tests compare them).
 """
