@@ -1,8 +1,8 @@
 # @package _global_
-# siamese_nordland_ms_xlong_cpu (multi-similarity, 96 epochs, about 23 CPU minutes a seed) validated,
+# siamese_nordland_ms_xlong_cpu (multi-similarity, 96 epochs, about 17 CPU minutes a seed here) validated,
 # tested and exported on an exponential moving average of the weights (callbacks/ema.yaml).
-# At 24 epochs (seed 0, same machine) it did not move Nordland test ROC AUC: 0.934 against 0.933 without
-# the average; the 96-epoch figures over seeds 1-3 are in docs/siamese.md, "EMA and a linear embedding".
+# Nordland test ROC AUC 0.953 +- 0.003 over seeds 1-3 (R@1 0.273), the best recipe here; at 24 epochs (seed 0)
+# the average did not move the test figure (0.934 against 0.933): docs/siamese.md, "EMA and a linear embedding".
 #   vloc-data convert nordland ../shared/data/nordland_tiny_64x32 --out datasets/nordland_pairs --split 0.7,0.1,0.2 --sequential
 #   vloc-train experiment=siamese_nordland_ms_ema_cpu
 #   vloc-eval ckpt_path=<run>/checkpoints/best.ckpt pairs=datasets/nordland_pairs/test.csv
