@@ -135,7 +135,8 @@ def reference_available(python: str | None) -> tuple[bool, str]:
                            env={**os.environ, "YOLO_OFFLINE": "1"})  # fmt: skip
     if probe.returncode != 0:
         return False, f"{python} cannot import ultralytics: {probe.stderr.strip().splitlines()[-1] if probe.stderr.strip() else 'exit ' + str(probe.returncode)}"
-    return True, f"ultralytics {probe.stdout.strip()}"
+    # The version is the last line: on its first import ultralytics prints a settings banner before it.
+    return True, f"ultralytics {probe.stdout.strip().splitlines()[-1]}"
 
 
 def thread_env(threads: int) -> dict[str, str]:
