@@ -47,6 +47,6 @@ soft_nms: false
 soft_nms_sigma: 0.5
 # NHWC memory layout: faster convolutions on CPU (oneDNN) and GPU (AMP)
 channels_last: true
-# The training forward through torch.compile (inductor). Faster steps once compiled, but the first
-# epoch pays the compile (minutes on 2 CPU cores): docs/training_speed.md, "Compiled training forward".
+# The training forward through torch.compile (inductor). On the 2-core CPU it measured 0.79x eager's images/s,
+# after minutes of compiling, and is not bit-reproducible: docs/training_speed.md, "Compiled training forward".
 compile_training: false
