@@ -136,7 +136,7 @@ def reference_available(python: str | None) -> tuple[bool, str]:
     if probe.returncode != 0:
         return False, f"{python} cannot import ultralytics: {probe.stderr.strip().splitlines()[-1] if probe.stderr.strip() else 'exit ' + str(probe.returncode)}"
     # The version is the last line: on its first import ultralytics prints a settings banner before it.
-    return True, f"ultralytics {probe.stdout.strip().splitlines()[-1]}"
+    return True, f"ultralytics {(probe.stdout.strip().splitlines() or ['(no version printed)'])[-1]}"
 
 
 def thread_env(threads: int) -> dict[str, str]:

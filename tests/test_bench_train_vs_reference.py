@@ -30,3 +30,17 @@ def test_variant_runs_beside_vloc_and_the_reference_is_skipped(tmp_path, capsys)
     assert row["order"] == ["vloc", "variant"]
     assert row["variant"]["command"].endswith("model.num_classes=3 data.worker_nice=5") and "worker_nice" not in row["vloc"]["command"]
     assert report["variant_over_vloc"] == pytest.approx(row["variant"]["images_per_s"] / row["vloc"]["images_per_s"], abs=1e-3)
+
+
+def test_the_reference_note_is_the_version_line_not_the_first_import_banner(tmp_path):
+    """ultralytics prints a settings banner on its first import, before the version the probe prints."""
+    fake = tmp_path / "python"
+    fake.write_text("#!/bin/sh\necho 'Creating new Ultralytics Settings v0.0.8 file'\necho 'View Ultralytics Settings ...'\necho 8.4.190\n")
+    fake.chmod(0o755)
+    assert bench_train_vs_reference.reference_available(str(fake)) == (True, "ultralytics 8.4.190")
+    broken = tmp_path / "broken"
+    broken.write_text("#!/bin/sh\necho 'ModuleNotFoundError: No module named ultralytics' >&2\nexit 1\n")
+    broken.chmod(0o755)
+    available, note = bench_train_vs_reference.reference_available(str(broken))
+    assert not available and "cannot import ultralytics: ModuleNotFoundError" in note
+    assert bench_train_vs_reference.reference_available(str(tmp_path / "missing"))[0] is False
