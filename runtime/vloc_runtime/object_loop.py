@@ -394,7 +394,8 @@ def _paired_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """IoU of boxes given coordinate first, (4, K, P) x1 y1 x2 y2 with (4, P), element by element -> (K, P).
 
     The arithmetic of :func:`vloc_runtime.detection.box_iou` on each pair, so the same values; coordinate-first
-    arrays keep every operation on contiguous (K, P) planes, several times faster than (K, P, 4) slices.
+    arrays keep every operation on contiguous (K, P) planes instead of strided (K, P, 4) slices
+    (1.5-2x faster in a micro-benchmark on the loaded 2-core machine).
     """
     width = np.maximum(np.minimum(boxes_a[2], boxes_b[2]) - np.maximum(boxes_a[0], boxes_b[0]), 0)
     height = np.maximum(np.minimum(boxes_a[3], boxes_b[3]) - np.maximum(boxes_a[1], boxes_b[1]), 0)

@@ -36,6 +36,11 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             torch.save(checkpoint, handle)
 
 
+def _carried_buffers(module: torch.nn.Module) -> tuple[str, ...]:
+    """The buffers a module's validation chooses (never averaged by :class:`EMA`)."""
+    return tuple(getattr(module, "ema_carried_buffers", ()))
+
+
 def _float_state(module: torch.nn.Module) -> dict[str, torch.Tensor]:
     return {name: tensor.detach().clone() for name, tensor in module.state_dict().items()}
 
@@ -87,7 +92,7 @@ class EMA(L.Callback):
         """The module's tensors (views sharing the parameters' and buffers' storage) beside their averages."""
         assert self.average is not None
         current = pl_module.state_dict()
-        carried = set(getattr(pl_module, "ema_carried_buffers", ()))
+        carried = set(_carried_buffers(pl_module))
         floating = [name for name, tensor in current.items() if tensor.dtype.is_floating_point and name not in carried]
         integral = [name for name, tensor in current.items() if not tensor.dtype.is_floating_point and name not in carried]
         self._floating = ([current[name] for name in floating], [self.average[name] for name in floating])
@@ -115,8 +120,9 @@ class EMA(L.Callback):
     def _swap_out_average(self, pl_module: L.LightningModule) -> None:
         if self._raw_backup is not None:
             assert self.average is not None
-            state = pl_module.state_dict()
-            for name in getattr(pl_module, "ema_carried_buffers", ()):
+            carried = _carried_buffers(pl_module)
+            state = pl_module.state_dict() if carried else {}
+            for name in carried:
                 chosen = state[name].detach().clone()
                 self._raw_backup[name] = chosen
                 self.average[name] = chosen.clone()
